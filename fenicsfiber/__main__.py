@@ -1,0 +1,5 @@
+import sys
+
+from fenicsfiber.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Post-processing: stresses, focal-adhesion metrics, thickness fits, paper values."""

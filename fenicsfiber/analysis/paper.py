@@ -1,0 +1,32 @@
+"""The paper's published numbers (MODEL.md §5): for comparison only, never fitted to."""
+
+#: Shear-fit target (γ, τ in Pa) of 2 mg/mL fibrin, shared by all three models.
+SHEAR_TARGET = ((0.1, 26.5), (0.2, 56.1), (0.3, 92.8), (0.4, 142.4), (0.5, 213.4))
+
+#: Table 2: FA displacement (µm) and principal stress (Pa), mean and SD, by thickness (µm).
+TABLE2 = {
+    "continuum": {
+        10: {"u": (1.7, 0.1), "s": (266, 119)}, 30: {"u": (2.0, 0.2), "s": (278, 124)},
+        50: {"u": (2.1, 0.2), "s": (277, 122)}, 200: {"u": (2.1, 0.2), "s": (275, 121)},
+    },
+    "growth": {
+        10: {"u": (2.9, 0.2), "s": (366, 204)}, 30: {"u": (3.9, 0.2), "s": (420, 206)},
+        50: {"u": (4.2, 0.2), "s": (444, 191)}, 200: {"u": (4.5, 0.2), "s": (445, 175)},
+    },
+    "delaunay": {
+        10: {"u": (2.1, 0.1), "s": (368, 199)}, 30: {"u": (2.5, 0.1), "s": (385, 190)},
+        50: {"u": (2.6, 0.1), "s": (387, 192)}, 200: {"u": (2.7, 0.1), "s": (391, 183)},
+    },
+}
+
+#: Table 3: u_inf, h_crit (µm).
+TABLE3 = {"continuum": (2.27, 1.66), "delaunay": (2.85, 2.45), "growth": (4.82, 5.39)}
+
+#: Depth (µm) where |u| drops below 0.9 µm, for h = 10, 30, 50 µm.
+DEPTH_09 = {"growth": {10: 5.0, 30: 17.5, 50: 30.0}, "delaunay": {10: 3.1, 30: 5.0, 50: 5.0}}
+
+
+def table2(model: str, thickness: float):
+    """(u mean, u SD, stress mean, stress SD) for a paper thickness, else None."""
+    row = TABLE2.get(model, {}).get(int(thickness)) if float(thickness).is_integer() else None
+    return None if row is None else (*row["u"], *row["s"])

@@ -1,0 +1,65 @@
+"""Cauchy stress at Gauss points, per cell (DG0) and at nodes as Abaqus reports it (kPa).
+
+Nodal stress: each hexahedron's 2×2×2 Gauss-point values are extrapolated to its
+eight nodes with the trilinear field through those points (the inverse of the Q1
+shape functions at the Gauss points), then averaged over the elements that share
+the node.  With selectively reduced integration the volumetric stress U'(J)·I is
+taken at the element centre, as the solver integrates it.
+"""
+
+from __future__ import annotations
+
+import basix
+import numpy as np
+from dolfinx import fem
+from dolfinx.la import InsertMode
+
+from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+
+
+def max_principal(sigma: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue of each symmetric 3×3 tensor in ``sigma[..., 3, 3]``."""
+    sym = 0.5 * (sigma + np.swapaxes(sigma, -1, -2))
+    return np.linalg.eigvalsh(sym)[..., -1]
+
+
+class StressSampler:
+    """Evaluates the problem's Cauchy stress on the cells this rank owns."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        domain = problem.domain
+        self.points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+        centre = np.full((1, 3), 0.5)
+        sigma_full, sigma_reduced = problem.cauchy_stress_parts()
+        reduced_at = centre if problem.parameters["volumetric_integration"] == "reduced" else self.points
+        self._full = fem.Expression(sigma_full, self.points)
+        self._reduced = fem.Expression(sigma_reduced, reduced_at)
+        self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+        q1 = basix.create_element(basix.ElementFamily.P, basix.CellType.hexahedron, 1)
+        shape_at_gauss = q1.tabulate(0, self.points)[0, :, :, 0]  # (points, nodes)
+        self._extrapolate = np.linalg.inv(shape_at_gauss)
+
+    def gauss(self) -> np.ndarray:
+        """σ at the Gauss points: array (owned cells, 8, 3, 3)."""
+        n = len(self.cells)
+        full = self._full.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
+        reduced = self._reduced.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
+        return full + reduced
+
+    def cell_average(self, gauss: np.ndarray) -> np.ndarray:
+        return gauss.mean(axis=1)
+
+    def nodal(self, gauss: np.ndarray) -> np.ndarray:
+        """Extrapolated, element-averaged nodal σ on this rank's P1 dofs (owned + ghost)."""
+        V = self.problem.V
+        dofmap = V.dofmap.list[self.cells]
+        nodal_per_cell = np.einsum("ng,cgij->cnij", self._extrapolate, gauss)
+        space = fem.functionspace(self.problem.domain, ("Lagrange", 1, (3, 3)))
+        total, count = fem.Function(space), fem.Function(fem.functionspace(self.problem.domain, ("Lagrange", 1)))
+        np.add.at(total.x.array.reshape(-1, 9), dofmap.ravel(), nodal_per_cell.reshape(-1, 9))
+        np.add.at(count.x.array, dofmap.ravel(), 1.0)
+        for f in (total, count):
+            f.x.scatter_reverse(InsertMode.add)
+            f.x.scatter_forward()
+        return (total.x.array.reshape(-1, 9) / count.x.array[:, None]).reshape(-1, 3, 3)

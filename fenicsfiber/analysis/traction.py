@@ -1,0 +1,120 @@
+"""Focal-adhesion metrics of a gel traction run (MODEL.md §4; µm, nN, kPa; stresses reported in Pa).
+
+Everything here is computed from data gathered to rank 0 (the gel meshes are
+small), so results do not depend on the partition; rank 0 broadcasts them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dolfinx import mesh as dmesh
+
+from fenicsfiber.analysis.stress import max_principal
+
+KPA_TO_PA = 1e3
+
+
+def _gather(comm, array):
+    parts = comm.gather(np.ascontiguousarray(array), root=0)
+    return np.concatenate(parts) if comm.rank == 0 else None
+
+
+def fa_cells(gel_mesh) -> np.ndarray:
+    """Owned cells that have a face on the top surface inside the FA band."""
+    domain = gel_mesh.mesh
+    tdim = domain.topology.dim
+    facets = dmesh.locate_entities_boundary(domain, tdim - 1, gel_mesh.top_fa_marker())
+    domain.topology.create_connectivity(tdim - 1, tdim)
+    f2c = domain.topology.connectivity(tdim - 1, tdim)
+    cells = np.unique(np.concatenate([f2c.links(f) for f in facets])) if len(facets) else np.empty(0, np.int32)
+    return cells[cells < domain.topology.index_map(tdim).size_local]
+
+
+def depth_above(depths: np.ndarray, values: np.ndarray, threshold: float) -> float:
+    """Largest depth at which ``values`` (sampled down one column) stays ≥ threshold,
+    linearly interpolated to the crossing; 0 where the top value is already below."""
+    order = np.argsort(depths)
+    d, v = depths[order], values[order]
+    if v[0] < threshold:
+        return 0.0
+    below = np.nonzero(v < threshold)[0]
+    if len(below) == 0:
+        return float(d[-1])
+    i = below[0]
+    return float(d[i - 1] + (v[i - 1] - threshold) / (v[i - 1] - v[i]) * (d[i] - d[i - 1]))
+
+
+def traction_metrics(gel_mesh, u, nodal_stress=None, gauss_stress=None, total_force=6.0,
+                     depth_threshold=0.9) -> dict:
+    """FA displacement and stress statistics, top-surface |u|, K_eff and depth of |u| ≥ threshold.
+
+    ``nodal_stress`` (local dofs, 3, 3) and ``gauss_stress`` (owned cells, 8, 3, 3) are
+    optional: without them no stress metric is computed.
+    """
+    g = gel_mesh.geometry
+    comm = gel_mesh.mesh.comm
+    V = u.function_space
+    owned = V.dofmap.index_map.size_local
+    X = V.tabulate_dof_coordinates()[:owned]
+    umag = np.linalg.norm(u.x.array.reshape(-1, 3)[:owned], axis=1)
+    cols = [X, umag[:, None]]
+    if nodal_stress is not None:
+        cols.append(max_principal(nodal_stress[:owned])[:, None])
+    data = _gather(comm, np.hstack(cols))
+    gauss_fa = None
+    if gauss_stress is not None:
+        gauss_fa = _gather(comm, max_principal(gauss_stress[fa_cells(gel_mesh)]).ravel())
+
+    result = None
+    if comm.rank == 0:
+        X, umag = data[:, :3], data[:, 3]
+        tol = 1e-6 * g.length
+        top = np.isclose(X[:, 1], g.thickness, atol=tol)
+        in_band = (X[:, 0] >= g.fa_start - tol) & (X[:, 0] <= g.fa_end + tol)
+        fa = top & in_band
+        u_fa = umag[fa]
+        result = {
+            "thickness_um": g.thickness,
+            "fa_nodes": int(fa.sum()),
+            "fa_displacement_mean_um": float(u_fa.mean()),
+            "fa_displacement_sd_um": float(u_fa.std()),
+            "top_displacement_max_um": float(umag[top].max()),
+            # K_eff = (F/A)/(ū/r̄): traction over the FA's mean shear strain (kPa).
+            "effective_stiffness_kPa": float((total_force / g.fa_area) / (u_fa.mean() / g.fa_mean_radius)),
+            "depth_u_above_threshold_um": max(
+                depth_above(g.thickness - X[col, 1], umag[col], depth_threshold)
+                for col in _columns(X, in_band)
+            ),
+            "depth_threshold_um": depth_threshold,
+        }
+        if nodal_stress is not None:
+            s_fa = data[fa, 4] * KPA_TO_PA
+            result["fa_principal_stress_nodal_mean_Pa"] = float(s_fa.mean())
+            result["fa_principal_stress_nodal_sd_Pa"] = float(s_fa.std())
+        if gauss_fa is not None:
+            result["fa_principal_stress_gauss_mean_Pa"] = float(gauss_fa.mean() * KPA_TO_PA)
+            result["fa_principal_stress_gauss_sd_Pa"] = float(gauss_fa.std() * KPA_TO_PA)
+    return comm.bcast(result, root=0)
+
+
+def _columns(X, mask):
+    """Index arrays of the vertical node columns (same x and z) selected by ``mask``."""
+    keys = np.round(X[mask][:, [0, 2]], 9)
+    idx = np.nonzero(mask)[0]
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return [idx[inverse.ravel() == k] for k in range(inverse.max() + 1)]
+
+
+def top_surface_profile(gel_mesh, u):
+    """(x, |u|) of the top-surface nodes on the front face z = 0, sorted by x; rank 0 only."""
+    g = gel_mesh.geometry
+    V = u.function_space
+    owned = V.dofmap.index_map.size_local
+    X = V.tabulate_dof_coordinates()[:owned]
+    umag = np.linalg.norm(u.x.array.reshape(-1, 3)[:owned], axis=1)
+    tol = 1e-6 * g.length
+    sel = np.isclose(X[:, 1], g.thickness, atol=tol) & np.isclose(X[:, 2], 0.0, atol=tol)
+    data = _gather(gel_mesh.mesh.comm, np.column_stack([X[sel, 0], umag[sel]]))
+    if data is None:
+        return None
+    return data[np.argsort(data[:, 0])]

@@ -1,0 +1,68 @@
+"""Command line: ``fenicsfiber run SCENE.toml`` and ``fenicsfiber sweep SCENE.toml --thickness …``."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+
+from fenicsfiber.errors import ConvergenceError, SceneError
+
+
+def _overrides(pairs):
+    out = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise SceneError(f"--set expects KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="fenicsfiber", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, help_ in (("run", "run one scene"), ("sweep", "run a traction scene over thicknesses")):
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("scene")
+        p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a scene field, e.g. --set geometry.fine_size=1.0")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name == "sweep":
+            p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
+    args = parser.parse_args(argv)
+
+    from mpi4py import MPI
+
+    from fenicsfiber.scenes import load_scene
+
+    try:
+        scene = load_scene(args.scene, _overrides(args.set))
+        if args.command == "run":
+            from fenicsfiber.scenes.runner import run_scene
+
+            result = run_scene(scene, progress=not args.quiet)
+            if MPI.COMM_WORLD.rank == 0:
+                shown = {k: v for k, v in result.items() if not isinstance(v, list)}
+                print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
+        else:
+            from fenicsfiber.scenes.sweep import run_sweep
+
+            thicknesses = args.thickness or scene.sweep_thickness
+            if not thicknesses:
+                raise SceneError("sweep needs --thickness or a [sweep] thickness list in the scene")
+            run_sweep(scene, [float(h) for h in thicknesses], progress=not args.quiet)
+    except SceneError as err:
+        print(f"fenicsfiber: invalid scene: {err}", file=sys.stderr)
+        return 2
+    except ConvergenceError as err:
+        print(f"fenicsfiber: {err}", file=sys.stderr)
+        return 3
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Files: XDMF fields for ParaView, PNG pictures, JSON/CSV tables."""

@@ -1,0 +1,95 @@
+"""PNG pictures made off-screen (no X server): pyvista for fields, matplotlib for curves."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def _pyvista():
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista
+
+    pyvista.OFF_SCREEN = True
+    return pyvista
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def displacement_picture(u, path: Path, title: str) -> None:
+    """|u| (µm) on the deformed gel, seen from the front (paper Fig. 4 analogue).
+
+    Collective: every rank takes part in gathering the mesh; rank 0 draws."""
+    from dolfinx import plot
+
+    comm = u.function_space.mesh.comm
+    cells, types, x = plot.vtk_mesh(u.function_space)
+    owned_cells = u.function_space.mesh.topology.index_map(3).size_local
+    n_dofs = u.function_space.dofmap.index_map.size_local + u.function_space.dofmap.index_map.num_ghosts
+    values = u.x.array.reshape(-1, 3)[:n_dofs]
+    cells = cells.reshape(-1, 9)[:owned_cells]
+    pieces = comm.gather((cells, x, values), root=0)
+    if comm.rank != 0:
+        return
+    pv = _pyvista()
+    grids = []
+    for c, xx, vv in pieces:
+        grid = pv.UnstructuredGrid(c.ravel(), np.full(len(c), types[0]), xx)
+        grid.point_data["u"] = vv
+        grids.append(grid)
+    grid = grids[0].merge(grids[1:]) if len(grids) > 1 else grids[0]
+    grid.point_data["displacement magnitude (µm)"] = np.linalg.norm(grid.point_data["u"], axis=1)
+    warped = grid.warp_by_vector("u", factor=1.0)
+    plotter = pv.Plotter(off_screen=True, window_size=(1400, 700))
+    plotter.add_mesh(warped, scalars="displacement magnitude (µm)", cmap="viridis", show_edges=True, edge_color="gray",
+                     line_width=0.3, scalar_bar_args={"title": "displacement magnitude (µm)"})
+    plotter.add_text(title, font_size=12)
+    plotter.view_xy()
+    plotter.camera.zoom(1.4)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plotter.screenshot(str(path))
+    plotter.close()
+
+
+def profile_picture(curves: dict, fa_band: tuple[float, float], path: Path, title: str) -> None:
+    """Top-surface |u| along x (paper Fig. 5 analogue); ``curves`` label -> (x, |u|)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.axvspan(*fa_band, color="0.85", label="focal adhesion")
+    for label, (x, umag) in curves.items():
+        ax.plot(x, umag, marker=".", label=label)
+    ax.set_xlabel("x (µm)")
+    ax.set_ylabel("|u| on top surface (µm)")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def curve_picture(series: dict, path: Path, xlabel: str, ylabel: str, title: str, markers=None) -> None:
+    """Line plot of ``series`` label -> (x, y); ``markers`` label -> (x, y) drawn as points."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, (x, y) in series.items():
+        ax.plot(x, y, label=label)
+    for label, (x, y) in (markers or {}).items():
+        ax.plot(x, y, "ko", label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

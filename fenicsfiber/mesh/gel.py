@@ -1,0 +1,212 @@
+"""Structured hexahedral gel block built with Gmsh (units: µm).
+
+The block is x ∈ [0, length] (cell centre at x = 0), y ∈ [0, thickness] (top y =
+thickness), z ∈ [0, width], with exactly one element through the width.  Node
+lines are a tensor product: uniform ``fine_size`` spacing inside the refined region
+(x ≤ refined_length, y ≥ thickness − refined_depth) and geometric grading (ratio
+``growth_rate``) out to ``coarse_size``.  The focal-adhesion band edges
+(fa_start, fa_end) are always node lines, so the FA holds (n + 1) × 2 nodes.
+
+The hexahedra come from Gmsh layered extrusion with recombination — the
+structured (transfinite) mesh with node positions we choose exactly, which
+Gmsh's transfinite progression cannot express for a uniform-then-graded line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.validation import require_positive
+
+#: Facet tag values of the gel block's six faces.
+FACET_TAGS = {"left": 1, "right": 2, "bottom": 3, "top": 4, "front": 5, "back": 6}
+
+
+@dataclasses.dataclass(frozen=True)
+class GelGeometry:
+    """Gel block and refinement, all in µm (paper defaults, MODEL.md §1)."""
+
+    length: float = 75.0
+    width: float = 4.0
+    thickness: float = 10.0
+    fa_start: float = 9.0
+    fa_end: float = 15.0
+    refined_length: float = 24.0
+    refined_depth: float = 5.0
+    fine_size: float = 0.6
+    coarse_size: float = 4.0
+    growth_rate: float = 1.2
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            require_positive(f"geometry.{field.name}", getattr(self, field.name))
+        if not 0.0 <= self.fa_start < self.fa_end <= self.refined_length <= self.length:
+            raise SceneError(
+                "geometry: need 0 <= fa_start < fa_end <= refined_length <= length, got "
+                f"fa_start={self.fa_start}, fa_end={self.fa_end}, "
+                f"refined_length={self.refined_length}, length={self.length}"
+            )
+        if self.coarse_size < self.fine_size:
+            raise SceneError(
+                f"geometry.coarse_size must be >= fine_size ({self.fine_size}), got {self.coarse_size}"
+            )
+        if not 1.0 <= self.growth_rate <= 2.0:
+            raise SceneError(f"geometry.growth_rate must lie in [1, 2], got {self.growth_rate}")
+
+    @property
+    def fa_area(self) -> float:
+        """Undeformed focal-adhesion area (µm²)."""
+        return (self.fa_end - self.fa_start) * self.width
+
+    @property
+    def fa_mean_radius(self) -> float:
+        """Mean distance of the FA band from the cell centre x = 0 (µm)."""
+        return 0.5 * (self.fa_start + self.fa_end)
+
+    def scaled(self, factor: float) -> "GelGeometry":
+        """The same block with fine and coarse element sizes multiplied by ``factor``."""
+        return dataclasses.replace(
+            self, fine_size=self.fine_size * factor, coarse_size=self.coarse_size * factor
+        )
+
+
+def _uniform(start: float, stop: float, size: float) -> np.ndarray:
+    n = max(1, int(np.ceil((stop - start) / size - 1e-9)))
+    return np.linspace(start, stop, n + 1)
+
+
+def _graded(start: float, stop: float, fine: float, coarse: float, rate: float) -> np.ndarray:
+    """Nodes from ``start`` (size ≈ fine·rate) growing geometrically to ``coarse`` at ``stop``."""
+    span = stop - start
+    if span <= 0.0:
+        return np.array([start])
+    sizes, size = [], fine
+    while sum(sizes) < span - 1e-12:
+        size = min(size * rate, coarse)
+        sizes.append(size)
+    sizes = np.asarray(sizes) * (span / sum(sizes))
+    return start + np.concatenate([[0.0], np.cumsum(sizes)])
+
+
+def gel_node_coordinates(geometry: GelGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """The x and y node lines of the structured gel mesh (µm)."""
+    g = geometry
+    x = np.concatenate(
+        [
+            _uniform(0.0, g.fa_start, g.fine_size)[:-1] if g.fa_start > 0 else np.empty(0),
+            _uniform(g.fa_start, g.fa_end, g.fine_size)[:-1],
+            _uniform(g.fa_end, g.refined_length, g.fine_size)[:-1] if g.refined_length > g.fa_end else np.empty(0),
+            _graded(g.refined_length, g.length, g.fine_size, g.coarse_size, g.growth_rate),
+        ]
+    )
+    depth = min(g.refined_depth, g.thickness)
+    y_fine = _uniform(g.thickness - depth, g.thickness, g.fine_size)
+    y_coarse = g.thickness - depth - _graded(0.0, g.thickness - depth, g.fine_size, g.coarse_size, g.growth_rate)
+    y = np.concatenate([y_coarse[::-1][:-1], y_fine])
+    return x, y
+
+
+def _add_gel_model(gmsh, geometry: GelGeometry) -> None:
+    """Build the structured gel in the current Gmsh model, with physical groups."""
+    x, y = gel_node_coordinates(geometry)
+    geo = gmsh.model.geo
+    origin = geo.addPoint(0.0, 0.0, 0.0)
+
+    def layers(nodes):
+        rel = (nodes[1:] - nodes[0]) / (nodes[-1] - nodes[0])
+        return [1] * len(rel), list(rel)
+
+    n, h = layers(x)
+    line = [e for e in geo.extrude([(0, origin)], geometry.length, 0, 0, n, h, recombine=True) if e[0] == 1]
+    n, h = layers(y)
+    surf = [e for e in geo.extrude(line, 0, geometry.thickness, 0, n, h, recombine=True) if e[0] == 2]
+    vol = [e for e in geo.extrude(surf, 0, 0, geometry.width, [1], recombine=True) if e[0] == 3]
+    geo.synchronize()
+    gmsh.model.addPhysicalGroup(3, [vol[0][1]], 1, name="gel")
+
+    tol = 1e-6 * max(geometry.length, geometry.thickness)
+    planes = {
+        "left": (0, 0.0), "right": (0, geometry.length),
+        "bottom": (1, 0.0), "top": (1, geometry.thickness),
+        "front": (2, 0.0), "back": (2, geometry.width),
+    }
+    for name, (axis, value) in planes.items():
+        tags = []
+        for _, tag in gmsh.model.getEntities(2):
+            box = gmsh.model.getBoundingBox(2, tag)
+            if abs(box[axis] - value) < tol and abs(box[axis + 3] - value) < tol:
+                tags.append(tag)
+        gmsh.model.addPhysicalGroup(2, tags, FACET_TAGS[name], name=name)
+    gmsh.model.mesh.generate(3)
+
+
+def _with_gmsh(action):
+    import gmsh
+
+    started_here = not gmsh.isInitialized()
+    if started_here:
+        gmsh.initialize(interruptible=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("gel")
+    try:
+        return action(gmsh)
+    finally:
+        gmsh.model.remove()
+        if started_here:
+            gmsh.finalize()
+
+
+@dataclasses.dataclass
+class GelMesh:
+    """A distributed gel mesh with its facet tags and geometry (µm)."""
+
+    mesh: object
+    facet_tags: object
+    geometry: GelGeometry
+
+    def top_fa_marker(self, tol: float | None = None):
+        """Marker of points on the top surface inside the FA band."""
+        g = self.geometry
+        tol = 1e-6 * g.length if tol is None else tol
+
+        def marker(X):
+            return (
+                np.isclose(X[1], g.thickness, atol=tol)
+                & (X[0] >= g.fa_start - tol)
+                & (X[0] <= g.fa_end + tol)
+            )
+
+        return marker
+
+
+def build_gel_mesh(geometry: GelGeometry, comm=None) -> GelMesh:
+    """Build the gel with Gmsh on rank 0 of ``comm`` and distribute it with dolfinx.io.gmsh."""
+    from mpi4py import MPI
+    import dolfinx.io.gmsh
+
+    comm = MPI.COMM_WORLD if comm is None else comm
+
+    def build(gmsh):
+        if comm.rank == 0:
+            _add_gel_model(gmsh, geometry)
+        return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3)
+
+    data = _with_gmsh(build)
+    return GelMesh(mesh=data.mesh, facet_tags=data.facet_tags, geometry=geometry)
+
+
+def write_gel_msh(geometry: GelGeometry, path: str | Path) -> Path:
+    """Write the gel mesh as a Gmsh .msh file (for inspection or other solvers)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(gmsh):
+        _add_gel_model(gmsh, geometry)
+        gmsh.write(str(path))
+        return path
+
+    return _with_gmsh(write)

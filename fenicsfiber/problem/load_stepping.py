@@ -1,0 +1,55 @@
+"""Load stepping with cut-back: never returns a silently unconverged state."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from fenicsfiber.errors import ConvergenceError
+
+
+@dataclasses.dataclass
+class LoadStepResult:
+    load_factor: float
+    iterations: int
+    residual: float
+    cutbacks: int
+
+
+def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None) -> list[LoadStepResult]:
+    """Ramp the load factor 0 → 1 in ``steps`` equal increments.
+
+    A failed Newton solve restores the last converged displacement, halves the
+    increment and retries, up to ``max_cutbacks`` halvings in a row; after a success
+    the increment grows back towards the nominal one.  If it still fails, raises
+    ConvergenceError with the last converged state left in ``problem.u``.
+    ``on_step(result)`` is called after each converged step.
+    """
+    nominal = 1.0 / steps
+    increment, load, cuts = nominal, 0.0, 0
+    saved = problem.u.x.array.copy()
+    history = []
+    while load < 1.0 - 1e-12:
+        trial = min(load + increment, 1.0)
+        problem.set_load(trial)
+        converged, iterations, residual = problem.solve()
+        if not converged:
+            problem.u.x.array[:] = saved
+            problem.set_load(load)
+            cuts += 1
+            if cuts > max_cutbacks:
+                raise ConvergenceError(
+                    f"Newton did not converge at load factor {trial:.6g} (residual {residual:.3e} "
+                    f"after {iterations} iterations) even after {max_cutbacks} cut-backs; "
+                    f"last converged load factor {load:.6g}",
+                    last_converged_load=load,
+                )
+            increment *= 0.5
+            continue
+        load, saved = trial, problem.u.x.array.copy()
+        result = LoadStepResult(load, iterations, residual, cuts)
+        history.append(result)
+        if on_step is not None:
+            on_step(result)
+        cuts = 0
+        increment = min(nominal, 2.0 * increment)
+    return history

@@ -1,0 +1,198 @@
+"""Scene files (TOML) and their validation.  Units: µm, nN, kPa.
+
+A scene is rejected, before anything is built or written, for unknown keys,
+missing fields or out-of-range values; the message names the field and the range.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import tomllib
+from pathlib import Path
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.materials.continuum import continuum_material
+from fenicsfiber.mesh.gel import GelGeometry
+from fenicsfiber.problem.hyperelastic import default_parameters
+from fenicsfiber.validation import (
+    require_choice,
+    require_int,
+    require_non_negative,
+    require_positive,
+)
+
+MODELS = {"continuum"}
+LOADINGS = {"focal_adhesion", "simple_shear"}
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockGeometry:
+    """Cube of side ``size`` µm with ``cells`` hexahedra per edge (simple-shear tests)."""
+
+    size: float = 1.0
+    cells: int = 2
+
+    def __post_init__(self):
+        require_positive("geometry.size", self.size)
+        require_int("geometry.cells", self.cells)
+
+
+@dataclasses.dataclass(frozen=True)
+class FocalAdhesionLoading:
+    total_force: float = 6.0  # nN, split equally over the FA nodes, in −x
+    steps: int = 55
+    max_cutbacks: int = 8
+
+    def __post_init__(self):
+        require_non_negative("loading.total_force", self.total_force)
+        require_int("loading.steps", self.steps)
+        require_int("loading.max_cutbacks", self.max_cutbacks, minimum=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimpleShearLoading:
+    max_shear_strain: float = 0.5
+    steps: int = 10
+    max_cutbacks: int = 8
+
+    def __post_init__(self):
+        require_positive("loading.max_shear_strain", self.max_shear_strain)
+        require_int("loading.steps", self.steps)
+        require_int("loading.max_cutbacks", self.max_cutbacks, minimum=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Outputs:
+    directory: str = "results"
+    metrics: bool = True
+    stress: bool = True
+    xdmf: bool = True
+    pictures: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    name: str
+    model: str
+    geometry: GelGeometry | BlockGeometry
+    material: object
+    loading: FocalAdhesionLoading | SimpleShearLoading
+    solver: dict
+    outputs: Outputs
+    sweep_thickness: tuple[float, ...] = ()
+
+    def with_thickness(self, thickness: float) -> "Scene":
+        require_positive("sweep.thickness", thickness)
+        return dataclasses.replace(
+            self, geometry=dataclasses.replace(self.geometry, thickness=float(thickness))
+        )
+
+    @property
+    def output_dir(self) -> Path:
+        return Path(self.outputs.directory)
+
+
+def _table(raw: dict, key: str, required: bool = True) -> dict:
+    if key not in raw:
+        if required:
+            raise SceneError(f"missing section [{key}]")
+        return {}
+    if not isinstance(raw[key], dict):
+        raise SceneError(f"{key} must be a table")
+    return dict(raw[key])
+
+
+def _build(section: str, cls, values: dict):
+    allowed = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - allowed
+    if unknown:
+        raise SceneError(f"{section}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    for field in dataclasses.fields(cls):
+        if field.name in values and field.type in ("float",) and isinstance(values[field.name], int) \
+                and not isinstance(values[field.name], bool):
+            values[field.name] = float(values[field.name])
+    try:
+        return cls(**values)
+    except TypeError as err:  # a value of the wrong type reached a comparison
+        raise SceneError(f"{section}: {err}") from None
+
+
+def _solver(values: dict) -> dict:
+    defaults = default_parameters()
+    allowed = {"volumetric_integration", "petsc_options"}
+    unknown = set(values) - allowed
+    if unknown:
+        raise SceneError(f"solver: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    solver = {"volumetric_integration": values.get("volumetric_integration", defaults["volumetric_integration"])}
+    require_choice("solver.volumetric_integration", solver["volumetric_integration"], {"full", "reduced"})
+    options = values.get("petsc_options", {})
+    if not isinstance(options, dict):
+        raise SceneError("solver.petsc_options must be a table of PETSc option names to values")
+    solver["petsc_options"] = dict(options)
+    return solver
+
+
+def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
+    """Validate a scene given as a dict (as read from TOML); ``overrides`` maps dotted
+    keys (``"geometry.fine_size"``) to values replacing the file's."""
+    raw = copy.deepcopy(raw)
+    for dotted, value in (overrides or {}).items():
+        *path, leaf = dotted.split(".")
+        node = raw
+        for key in path:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+
+    top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep"}
+    unknown = set(raw) - top_allowed
+    if unknown:
+        raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
+    if "name" not in raw or not isinstance(raw["name"], str) or not raw["name"]:
+        raise SceneError("name must be a non-empty string")
+    model = require_choice("model", raw.get("model"), MODELS)
+
+    loading_raw = _table(raw, "loading")
+    loading_type = require_choice("loading.type", loading_raw.pop("type", None), LOADINGS)
+    geometry_raw = _table(raw, "geometry")
+    if loading_type == "focal_adhesion":
+        loading = _build("loading", FocalAdhesionLoading, loading_raw)
+        geometry = _build("geometry", GelGeometry, geometry_raw)
+    else:
+        loading = _build("loading", SimpleShearLoading, loading_raw)
+        geometry = _build("geometry", BlockGeometry, geometry_raw)
+
+    material_raw = _table(raw, "material")
+    material_type = material_raw.pop("type", None)
+    if material_type is None:
+        raise SceneError("missing field material.type")
+    material = continuum_material(material_type, **material_raw)
+
+    outputs = _build("output", Outputs, _table(raw, "output", required=False))
+    sweep_raw = _table(raw, "sweep", required=False)
+    unknown = set(sweep_raw) - {"thickness"}
+    if unknown:
+        raise SceneError(f"sweep: unknown key(s) {sorted(unknown)}; allowed: ['thickness']")
+    thickness = sweep_raw.get("thickness", [])
+    if not isinstance(thickness, list):
+        raise SceneError("sweep.thickness must be a list of thicknesses > 0 (µm)")
+    sweep = tuple(require_positive("sweep.thickness", t) for t in thickness)
+    if sweep and loading_type != "focal_adhesion":
+        raise SceneError("sweep.thickness needs loading.type = 'focal_adhesion'")
+
+    return Scene(
+        name=raw["name"], model=model, geometry=geometry, material=material, loading=loading,
+        solver=_solver(_table(raw, "solver", required=False)), outputs=outputs, sweep_thickness=sweep,
+    )
+
+
+def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
+    """Read and validate a scene TOML file."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SceneError(f"scene file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"{path}: not valid TOML: {err}") from None
+    return parse_scene(raw, overrides)

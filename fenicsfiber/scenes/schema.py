@@ -70,6 +70,13 @@ class Outputs:
     xdmf: bool = True
     pictures: bool = True
 
+    def __post_init__(self):
+        if not isinstance(self.directory, str) or not self.directory:
+            raise SceneError(f"output.directory must be a non-empty path string, got {self.directory!r}")
+        for name in ("metrics", "stress", "xdmf", "pictures"):
+            if not isinstance(getattr(self, name), bool):
+                raise SceneError(f"output.{name} must be true or false, got {getattr(self, name)!r}")
+
 
 @dataclasses.dataclass(frozen=True)
 class Scene:

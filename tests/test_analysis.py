@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from fenicsfiber.analysis import paper
+from fenicsfiber.analysis.stress import StressSampler, max_principal
+from fenicsfiber.analysis.thickness import fit_saturation, normalised, saturation_curve
+from fenicsfiber.analysis.traction import depth_above
+
+
+def test_depth_above_interpolates_crossing():
+    depth = np.array([0.0, 1.0, 2.0, 3.0])
+    values = np.array([2.0, 1.5, 0.5, 0.1])
+    assert depth_above(depth, values, 0.9) == pytest.approx(1.6)
+    assert depth_above(depth[::-1], values[::-1], 0.9) == pytest.approx(1.6)
+    assert depth_above(depth, values, 5.0) == 0.0
+    assert depth_above(depth, values, 0.05) == 3.0
+
+
+def test_saturation_fit_recovers_parameters():
+    h = np.array([10.0, 30.0, 50.0, 200.0])
+    fit = fit_saturation(h, saturation_curve(h, 2.27, 1.66))
+    assert fit["u_inf_um"] == pytest.approx(2.27, rel=1e-6)
+    assert fit["h_crit_um"] == pytest.approx(1.66, rel=1e-5)
+    # at h = h_crit the curve is at half of u_inf (the paper's definition)
+    assert saturation_curve(1.66, 2.27, 1.66) == pytest.approx(2.27 / 2)
+    with pytest.raises(ValueError):
+        fit_saturation([10.0], [1.0])
+
+
+def test_paper_continuum_table_fits_as_model_md_says():
+    # MODEL.md §5: Table 2's continuum means fit h_crit ≈ 2.6 µm, not the paper's 1.66.
+    hs = [10, 30, 50, 200]
+    fit = fit_saturation(hs, [paper.table2("continuum", h)[0] for h in hs])
+    assert fit["h_crit_um"] == pytest.approx(2.6, abs=0.3)
+    assert normalised([2.0, 1.0])[1] == 0.5
+
+
+def test_max_principal():
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    sigma = Q @ np.diag([-1.0, 0.5, 2.0]) @ Q.T
+    assert max_principal(sigma) == pytest.approx(2.0)
+    assert max_principal(np.stack([sigma, -sigma])).tolist() == pytest.approx([2.0, 1.0])
+
+
+def test_nodal_extrapolation_is_exact_for_trilinear_fields():
+    from dolfinx import mesh as dmesh
+    from mpi4py import MPI
+
+    from conftest import no_dirichlet
+    from fenicsfiber.materials import Yeoh
+    from fenicsfiber.problem import HyperelasticProblem
+
+    domain = dmesh.create_box(MPI.COMM_WORLD, [[0, 0, 0], [2, 1, 1]], [4, 2, 2], dmesh.CellType.hexahedron)
+    problem = HyperelasticProblem(domain, Yeoh(), no_dirichlet)
+    sampler = StressSampler(problem)
+    # Gauss-point "stress" sampled from a trilinear global field: extrapolation must return it at nodes
+    import ufl
+    from dolfinx import fem
+
+    x_gauss = fem.Expression(ufl.SpatialCoordinate(domain), sampler.points).eval(domain, sampler.cells)
+    x_gauss = x_gauss.reshape(len(sampler.cells), -1, 3)
+    field = lambda x: x[..., 0] * x[..., 1] + 2 * x[..., 2] - x[..., 0] * x[..., 1] * x[..., 2]
+    gauss = np.zeros((len(sampler.cells), 8, 3, 3))
+    gauss[..., 0, 1] = gauss[..., 1, 0] = field(x_gauss)
+    nodal = sampler.nodal(gauss)
+    X = problem.V.tabulate_dof_coordinates()
+    assert np.allclose(nodal[:, 0, 1], field(X), atol=1e-12)
+    problem.destroy()

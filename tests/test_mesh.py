@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+from dolfinx import mesh as dmesh
+from mpi4py import MPI
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.mesh import FACET_TAGS, GelGeometry, build_gel_mesh, gel_node_coordinates, write_gel_msh
+
+
+def owned_count(gel, dim, entities):
+    im = gel.mesh.topology.index_map(dim)
+    return gel.mesh.comm.allreduce(int(np.sum(entities < im.size_local)), op=MPI.SUM)
+
+
+@pytest.mark.parametrize("thickness", [10.0, 0.7, 123.4])
+def test_tag_counts_and_one_element_through_width(thickness):
+    g = GelGeometry(thickness=thickness, fine_size=1.0, coarse_size=6.0)
+    gel = build_gel_mesh(g)
+    x, y = gel_node_coordinates(g)
+    nx, ny = len(x) - 1, len(y) - 1
+    expected = {"left": ny, "right": ny, "bottom": nx, "top": nx, "front": nx * ny, "back": nx * ny}
+    for name, count in expected.items():
+        assert owned_count(gel, 2, gel.facet_tags.find(FACET_TAGS[name])) == count, name
+    assert gel.mesh.topology.index_map(3).size_global == nx * ny
+    z = gel.mesh.geometry.x[:, 2]
+    assert np.all(np.isclose(z, 0.0) | np.isclose(z, g.width))
+    assert np.isclose(gel.mesh.comm.allreduce(gel.mesh.geometry.x[:, 1].max(), op=MPI.MAX), thickness)
+
+
+@pytest.mark.parametrize("fine_size, expected", [(0.6, 22), (1.0, 14), (1.5, 10)])
+def test_fa_node_count(fine_size, expected):
+    gel = build_gel_mesh(GelGeometry(thickness=10.0, fine_size=fine_size, coarse_size=max(4.0, fine_size)))
+    vertices = dmesh.locate_entities_boundary(gel.mesh, 0, gel.top_fa_marker())
+    assert owned_count(gel, 0, vertices) == expected
+
+
+def test_refined_region_element_sizes():
+    g = GelGeometry(thickness=30.0)
+    x, y = gel_node_coordinates(g)
+    in_x = x[:-1] < g.refined_length - 1e-9
+    assert np.allclose(np.diff(x)[in_x], g.fine_size)
+    in_y = y[:-1] >= g.thickness - g.refined_depth - 1e-9
+    dy = np.diff(y)[in_y]
+    assert np.all(dy <= g.fine_size + 1e-12) and np.allclose(dy, dy[0])
+    # grading: neighbours differ by at most the growth rate, and the far field reaches coarse size
+    for nodes in (x, y):
+        h = np.diff(nodes)
+        ratio = np.maximum(h[1:] / h[:-1], h[:-1] / h[1:])
+        assert ratio.max() <= g.growth_rate * 1.05
+    assert np.diff(x).max() == pytest.approx(g.coarse_size, rel=0.1)
+
+
+def test_cells_in_refined_region_have_fine_size():
+    g = GelGeometry(thickness=10.0)
+    gel = build_gel_mesh(g)
+    m = gel.mesh
+    cells = dmesh.locate_entities(
+        m, 3, lambda X: (X[0] <= g.refined_length + 1e-9) & (X[1] >= g.thickness - g.refined_depth - 1e-9)
+    )
+    geom = m.geometry.x[m.geometry.dofmaps[0][cells]]
+    extent = geom.max(axis=1) - geom.min(axis=1)
+    assert np.allclose(extent[:, 0], 0.6)
+    assert np.all(extent[:, 1] <= 0.6 + 1e-12)
+    assert m.comm.allreduce(len(cells[cells < m.topology.index_map(3).size_local]), op=MPI.SUM) == 40 * 9
+
+
+@pytest.mark.parametrize("field, value", [("thickness", 0.0), ("thickness", -1.0), ("fine_size", -0.6),
+                                          ("width", float("nan")), ("fa_end", 30.0), ("coarse_size", 0.1)])
+def test_bad_geometry_names_field(field, value):
+    with pytest.raises(SceneError, match=field):
+        GelGeometry(**{field: value})
+
+
+def test_write_msh(tmp_path):
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    path = write_gel_msh(GelGeometry(thickness=5.0, fine_size=1.5, coarse_size=6.0), tmp_path / "gel.msh")
+    text = path.read_text()
+    assert "$Elements" in text and '"top"' in text

@@ -1,0 +1,171 @@
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem, mesh as dmesh
+from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+
+from conftest import affine
+from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.materials import NeoHookean, Yeoh
+from fenicsfiber.mesh import GelGeometry, build_gel_mesh
+from fenicsfiber.problem import HyperelasticProblem, solve_load_path
+from fenicsfiber.problem.loads import gel_traction
+
+
+def small_gel(thickness=6.0):
+    return build_gel_mesh(GelGeometry(thickness=thickness, length=30.0, refined_length=18.0,
+                                      fine_size=1.5, coarse_size=6.0))
+
+
+def whole_boundary_affine(domain, F):
+    def dirichlet(V):
+        domain.topology.create_connectivity(2, 3)
+        facets = dmesh.exterior_facet_indices(domain.topology)
+        g = fem.Function(V)
+        g.interpolate(affine(F))
+        return [fem.dirichletbc(g, fem.locate_dofs_topological(V, 2, facets))], lambda load_factor: None
+    return dirichlet
+
+
+def assemble(form):
+    vec = fem_petsc.assemble_vector(fem.form(form))
+    vec.ghostUpdate(addv=fem_petsc.PETSc.InsertMode.ADD, mode=fem_petsc.PETSc.ScatterMode.REVERSE)
+    return vec
+
+
+@pytest.mark.parametrize("material", [Yeoh(), NeoHookean()])
+def test_reduced_residual_equals_parts_assembled_apart(material):
+    """Guards the FFCx mixed-degree pitfall: combined form == separately compiled parts."""
+    gel = small_gel()
+    problem = HyperelasticProblem(gel.mesh, material, lambda V: ([], lambda l: None))
+    rng = np.random.default_rng(0)
+    problem.u.interpolate(lambda X: 0.05 * np.sin(X[[1, 2, 0]] / 3.0) + 0.02 * rng.standard_normal(X.shape))
+    v = ufl.TestFunction(problem.V)
+    F = ufl.variable(ufl.Identity(3) + ufl.grad(problem.u))
+    W_full, W_red = material.energy_parts(F)
+    full = ufl.derivative(W_full * ufl.dx(metadata={"quadrature_degree": 2}), problem.u, v)
+    red = ufl.derivative(W_red * ufl.dx(metadata={"quadrature_degree": 1}), problem.u, v)
+    expected = assemble(full)
+    expected.axpy(1.0, assemble(red))
+    combined = problem.internal_force()
+    diff = combined.copy()
+    diff.axpy(-1.0, expected)
+    assert diff.norm() <= 1e-12 * expected.norm()
+    problem.destroy()
+
+
+def test_jacobian_matches_finite_differences():
+    gel = small_gel()
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), lambda V: ([], lambda l: None))
+    problem.u.interpolate(lambda X: np.vstack([0.1 * X[1] / 6.0, 0.02 * X[0] / 30.0, 0 * X[0]]))
+    A = fem_petsc.assemble_matrix(problem.jacobian_form)
+    A.assemble()
+    direction = problem.u.x.petsc_vec.duplicate()
+    direction.setRandom()
+    direction.ghostUpdate(addv=fem_petsc.PETSc.InsertMode.INSERT, mode=fem_petsc.PETSc.ScatterMode.FORWARD)
+    Jd = direction.duplicate()
+    A.mult(direction, Jd)
+    base = problem.u.x.array.copy()
+    eps = 1e-6
+
+    def residual_at(sign):
+        problem.u.x.petsc_vec.axpy(sign * eps, direction)
+        problem.u.x.scatter_forward()
+        r = problem.internal_force()
+        problem.u.x.array[:] = base
+        return r
+
+    fd = residual_at(+1.0)
+    fd.axpy(-1.0, residual_at(-1.0))
+    fd.scale(1.0 / (2 * eps))
+    fd.axpy(-1.0, Jd)
+    assert fd.norm() <= 1e-6 * Jd.norm()
+    problem.destroy()
+
+
+@pytest.mark.parametrize("integration", ["full", "reduced"])
+def test_patch_test_reproduces_homogeneous_deformation(integration):
+    gel = small_gel()
+    F = np.array([[1.05, 0.10, 0.0], [0.02, 0.97, 0.03], [0.0, -0.04, 1.01]])
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), whole_boundary_affine(gel.mesh, F),
+                                  parameters={"volumetric_integration": integration})
+    history = solve_load_path(problem, steps=2)
+    assert history[-1].load_factor == 1.0
+    X = problem.V.tabulate_dof_coordinates()
+    exact = X @ (F - np.eye(3)).T
+    assert np.abs(problem.u.x.array.reshape(-1, 3) - exact).max() < 1e-10
+    problem.destroy()
+
+
+def test_newton_converges_quadratically_on_traction_problem():
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 6.0)
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
+    residuals = []
+    problem._snes.setMonitor(lambda snes, it, norm: residuals.append(norm))
+    problem.set_load(0.5)
+    converged, iterations, _ = problem.solve()
+    assert converged and iterations <= 6
+    r = np.array(residuals)
+    assert r[-1] < 1e-12 * r[0]
+    # quadratic: r_{k+1} <= C r_k^2 over the last two iterations (linear would give ~1e5 here)
+    assert np.all(r[-2:] / r[-3:-1] ** 2 < 10.0), r
+    problem.destroy()
+
+
+class FakeProblem:
+    """A load-controlled 'solver' that fails for increments above a threshold."""
+
+    class _X:
+        def __init__(self):
+            self.array = np.zeros(3)
+
+    class _U:
+        def __init__(self):
+            self.x = FakeProblem._X()
+
+    def __init__(self, max_increment):
+        self.u = self._U()
+        self.max_increment = max_increment
+        self.load_factor = 0.0
+        self.converged_at = 0.0
+
+    def set_load(self, load):
+        self.load_factor = load
+
+    def solve(self):
+        ok = self.load_factor - self.u.x.array[0] <= self.max_increment + 1e-12
+        if ok:
+            self.u.x.array[:] = self.load_factor
+        else:
+            self.u.x.array[:] = np.nan  # a diverged solve leaves garbage behind
+        return ok, 3, 0.0 if ok else 1e3
+
+
+def test_cutback_recovers_and_reaches_full_load():
+    problem = FakeProblem(max_increment=0.1)
+    history = solve_load_path(problem, steps=2, max_cutbacks=4)
+    assert history[-1].load_factor == pytest.approx(1.0)
+    assert any(r.cutbacks > 0 for r in history)
+    assert np.all(np.diff([r.load_factor for r in history]) <= 0.1 + 1e-12)
+
+
+def test_cutback_gives_up_with_last_converged_state():
+    problem = FakeProblem(max_increment=0.01)
+    with pytest.raises(ConvergenceError, match="cut-backs") as err:
+        solve_load_path(problem, steps=2, max_cutbacks=2)
+    assert err.value.last_converged_load == 0.0
+    assert np.all(problem.u.x.array == 0.0)
+
+
+def test_real_solver_failure_keeps_last_converged_state():
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 6.0)
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads,
+                                  {"petsc_options": {"snes_max_it": 1}})
+    with pytest.raises(ConvergenceError) as err:
+        solve_load_path(problem, steps=1, max_cutbacks=1)
+    assert err.value.last_converged_load == 0.0
+    assert np.all(problem.u.x.array == 0.0)
+    problem.destroy()

@@ -1,0 +1,150 @@
+import json
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from conftest import REPO, clean_env
+from fenicsfiber.errors import SceneError
+from fenicsfiber.materials import Yeoh
+from fenicsfiber.scenes import load_scene, parse_scene
+from fenicsfiber.scenes.runner import run_scene, run_traction
+from fenicsfiber.scenes.sweep import run_sweep
+
+SWEEP = REPO / "demos" / "continuum_sweep.toml"
+SHEAR = REPO / "demos" / "yeoh_shear.toml"
+#: A coarse, few-step variant of the traction demo that runs in seconds.
+FAST = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 3}
+
+
+def raw(path=SWEEP):
+    return tomllib.loads(path.read_text())
+
+
+def test_demo_scenes_load():
+    scene = load_scene(SWEEP)
+    assert scene.geometry.thickness == 10.0 and scene.sweep_thickness == (10.0, 30.0, 50.0, 200.0)
+    assert isinstance(scene.material, Yeoh) and scene.loading.steps == 55
+    assert load_scene(SHEAR).loading.max_shear_strain == 0.5
+
+
+@pytest.mark.parametrize("key, value, field", [
+    ("geometry.thickness", 0.0, "geometry.thickness"),
+    ("geometry.thickness", -10.0, "geometry.thickness"),
+    ("material.nu", 0.5, "material.nu"),
+    ("material.nu", -1.0, "material.nu"),
+    ("loading.total_force", -6.0, "loading.total_force"),
+    ("geometry.fine_size", -0.6, "geometry.fine_size"),
+    ("loading.steps", 5.5, "loading.steps"),
+    ("loading.steps", 0, "loading.steps"),
+    ("geometry.colour", "red", "geometry: unknown key"),
+    ("model", "spaghetti", "model"),
+    ("loading.type", "poke", "loading.type"),
+    ("solver.volumetric_integration", "half", "solver.volumetric_integration"),
+    ("sweep.thickness", [10.0, -1.0], "sweep.thickness"),
+    ("output.pictures", "yes", "output.pictures"),
+])
+def test_bad_scene_names_the_field(key, value, field):
+    with pytest.raises(SceneError, match=field.replace(".", r"\.")):
+        parse_scene(raw(), {key: value})
+
+
+@pytest.mark.parametrize("section", ["material", "loading"])
+def test_missing_section_rejected(section):
+    data = raw()
+    del data[section]
+    with pytest.raises(SceneError, match=section):
+        parse_scene(data)
+
+
+def test_missing_material_type_rejected():
+    data = raw()
+    del data["material"]["type"]
+    with pytest.raises(SceneError, match="material.type"):
+        parse_scene(data)
+
+
+def test_bad_scene_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(SceneError):
+        parse_scene(raw(), {"output.directory": str(out), "material.nu": 0.7})
+    assert not out.exists()
+
+
+def test_shear_demo_matches_analytic_yeoh(shared_tmp):
+    scene = load_scene(SHEAR, {"output.directory": str(shared_tmp)})
+    result = run_scene(scene, progress=False)
+    gamma, tau = np.array(result["shear_strain"]), np.array(result["shear_stress_Pa"])
+    assert len(gamma) == scene.loading.steps + 1 and gamma[-1] == pytest.approx(0.5)
+    assert np.allclose(tau, scene.material.shear_stress(gamma) * 1e3, rtol=1e-9, atol=1e-9)
+    if MPI.COMM_WORLD.rank == 0:
+        assert (shared_tmp / "yeoh_shear" / "shear_curve.png").stat().st_size > 0
+        assert len((shared_tmp / "yeoh_shear" / "shear_curve.csv").read_text().splitlines()) == 12
+
+
+def test_traction_sweep_demo_small(shared_tmp):
+    scene = load_scene(SWEEP, {**FAST, "output.directory": str(shared_tmp)})
+    summary = run_sweep(scene, [10.0, 30.0], progress=False)
+    rows = summary["runs"]
+    assert [r["thickness_um"] for r in rows] == [10.0, 30.0]
+    # a thicker gel is softer: larger FA displacement, smaller K_eff
+    assert rows[1]["fa_displacement_mean_um"] > rows[0]["fa_displacement_mean_um"]
+    assert rows[1]["effective_stiffness_normalised"] < 1.0
+    for r in rows:  # K_eff = (F/A)/(ū/r̄) with F = 6 nN, A = 24 µm², r̄ = 12 µm
+        assert r["effective_stiffness_kPa"] == pytest.approx(3.0 / r["fa_displacement_mean_um"])
+        assert r["fa_principal_stress_nodal_mean_Pa"] > 0
+    assert summary["saturation_fit"]["u_inf_um"] > rows[1]["top_displacement_max_um"]
+    if MPI.COMM_WORLD.rank == 0:
+        run_dir = shared_tmp / "continuum_h10"
+        for name in ("fields.xdmf", "fields.h5", "metrics.json", "displacement.png", "top_surface_displacement.png"):
+            assert (run_dir / name).stat().st_size > 0, name
+        xdmf = (run_dir / "fields.xdmf").read_text()
+        assert xdmf.count('Name="displacement"') == 2 * 3 + 1 and "max_principal_stress_kPa" in xdmf
+        saved = json.loads((shared_tmp / "continuum_sweep" / "sweep.json").read_text())
+        assert saved["runs"][0]["fa_displacement_mean_um"] == rows[0]["fa_displacement_mean_um"]
+
+
+def test_partition_independent_fa_displacement(shared_tmp):
+    """The traction scene on 1 and 2 ranks gives the same FA displacement (≤ 1e-8)."""
+    overrides = {**FAST, "output.directory": str(shared_tmp), "output.xdmf": False, "output.pictures": False,
+                 "output.stress": False}
+    scene = load_scene(SWEEP, overrides)
+    here = run_traction(scene, MPI.COMM_WORLD, progress=False)["fa_displacement_mean_um"]
+    if MPI.COMM_WORLD.size > 1:
+        other = run_traction(scene, MPI.COMM_SELF, progress=False)["fa_displacement_mean_um"]
+    else:  # serial run: compare against the same scene on two ranks
+        args = " ".join(f"--set {k}={v!r}" for k, v in overrides.items())
+        cmd = (f"{REPO}/.venv/bin/mpirun -n 2 {sys.executable} -m fenicsfiber run {SWEEP} --quiet "
+               f"{args} --set output.directory='{shared_tmp}/two'")
+        done = subprocess.run(cmd, shell=True, capture_output=True, text=True, timeout=600, env=clean_env())
+        assert done.returncode == 0, done.stderr
+        other = json.loads((shared_tmp / "two" / "continuum_h10" / "metrics.json").read_text())
+        assert other["ranks"] == 2
+        other = other["fa_displacement_mean_um"]
+    assert abs(here - other) <= 1e-8 * abs(other)
+
+
+def test_continuum_scene_builds_nothing_else(tmp_path):
+    """A continuum scene without pictures imports neither the fiber kernel nor pyvista."""
+    code = f"""
+import sys
+from fenicsfiber.scenes import load_scene
+from fenicsfiber.scenes.runner import run_scene
+from mpi4py import MPI
+scene = load_scene({str(SWEEP)!r}, {{**{FAST!r}, "output.directory": {str(tmp_path)!r}, "output.pictures": False,
+                                     "output.xdmf": False, "output.stress": False}})
+run_scene(scene, MPI.COMM_SELF, progress=False)
+# (numba is not checked: FFCx itself imports it when installed)
+print(sorted(m for m in ("pyvista", "vtk", "matplotlib", "fenicsfiber.networks") if m in sys.modules))
+"""
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                          env=clean_env(), cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"
+    metrics = json.loads((tmp_path / "continuum_h10" / "metrics.json").read_text())
+    assert "fa_principal_stress_nodal_mean_Pa" not in metrics and not (tmp_path / "continuum_h10" / "fields.xdmf").exists()

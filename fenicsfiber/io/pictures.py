@@ -67,14 +67,7 @@ def profile_picture(curves: dict, fa_band: tuple[float, float], path: Path, titl
     ax.axvspan(*fa_band, color="0.85", label="focal adhesion")
     for label, (x, umag) in curves.items():
         ax.plot(x, umag, marker=".", label=label)
-    ax.set_xlabel("x (µm)")
-    ax.set_ylabel("|u| on top surface (µm)")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, path, "x (µm)", "|u| on top surface (µm)", title)
 
 
 def curve_picture(series: dict, path: Path, xlabel: str, ylabel: str, title: str, markers=None) -> None:
@@ -85,6 +78,10 @@ def curve_picture(series: dict, path: Path, xlabel: str, ylabel: str, title: str
         ax.plot(x, y, label=label)
     for label, (x, y) in (markers or {}).items():
         ax.plot(x, y, "ko", label=label)
+    _finish(fig, ax, path, xlabel, ylabel, title)
+
+
+def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -92,4 +89,4 @@ def curve_picture(series: dict, path: Path, xlabel: str, ylabel: str, title: str
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _pyplot().close(fig)

@@ -38,6 +38,11 @@ class BlockGeometry:
         require_int("geometry.cells", self.cells)
 
 
+def _check_stepping(loading) -> None:
+    require_int("loading.steps", loading.steps)
+    require_int("loading.max_cutbacks", loading.max_cutbacks, minimum=0)
+
+
 @dataclasses.dataclass(frozen=True)
 class FocalAdhesionLoading:
     total_force: float = 6.0  # nN, split equally over the FA nodes, in −x
@@ -46,8 +51,7 @@ class FocalAdhesionLoading:
 
     def __post_init__(self):
         require_non_negative("loading.total_force", self.total_force)
-        require_int("loading.steps", self.steps)
-        require_int("loading.max_cutbacks", self.max_cutbacks, minimum=0)
+        _check_stepping(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,8 +62,7 @@ class SimpleShearLoading:
 
     def __post_init__(self):
         require_positive("loading.max_shear_strain", self.max_shear_strain)
-        require_int("loading.steps", self.steps)
-        require_int("loading.max_cutbacks", self.max_cutbacks, minimum=0)
+        _check_stepping(self)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,48 @@
+"""Network measures: orientation tensors, alignment α, boundary-sum stress (MODEL.md §3, §4)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fenicsfiber.networks.fiber_law import fiber_force
+
+
+def orientation_tensor(nodes, fibers) -> np.ndarray:
+    """3D length-weighted orientation tensor Ω = Σ l n⊗n / Σ l."""
+    d = nodes[fibers[:, 1]] - nodes[fibers[:, 0]]
+    lengths = np.linalg.norm(d, axis=1)
+    # Σ l (d/l)⊗(d/l) = Σ d⊗d / l
+    return np.einsum("fi,fj->ij", d, d / lengths[:, None]) / lengths.sum()
+
+
+def alignment_2d(nodes, fibers) -> tuple[float, np.ndarray]:
+    """Strength of alignment α = 1 − λ_min/λ_max of the x–y projected tensor, and the
+    principal direction (unit 2-vector)."""
+    d = (nodes[fibers[:, 1]] - nodes[fibers[:, 0]])[:, :2]
+    lengths = np.linalg.norm(d, axis=1)
+    keep = lengths > 0
+    d, lengths = d[keep], lengths[keep]
+    omega = np.einsum("fi,fj->ij", d, d / lengths[:, None]) / lengths.sum()
+    values, vectors = np.linalg.eigh(omega)
+    return float(1.0 - values[0] / values[1]), vectors[:, 1]
+
+
+def boundary_forces(reference, deformed, fibers, EfAf: float, B: float) -> np.ndarray:
+    """Force (nN) the fibers exert on each node at the deformed positions, (n, 3)."""
+    L = np.linalg.norm(reference[fibers[:, 1]] - reference[fibers[:, 0]], axis=1)
+    d = deformed[fibers[:, 1]] - deformed[fibers[:, 0]]
+    l = np.linalg.norm(d, axis=1)
+    t = fiber_force(l / L, EfAf, B)[:, None] * d / l[:, None]  # pulls node 0 towards node 1 in tension
+    force = np.zeros_like(deformed)
+    np.add.at(force, fibers[:, 0], t)
+    np.add.at(force, fibers[:, 1], -t)
+    return force
+
+
+def volume_averaged_stress(deformed, nodal_force, boundary, J: float, rve_side: float) -> np.ndarray:
+    """σ_ij = (1/(J a²)) Σ_b x_i^b f_j^b (kPa) with f the force on the network's boundary
+    nodes from outside, i.e. minus the fibers' pull on them; a is the physical side (µm).
+
+    Lengths are nondimensional (x̂ = x/a, forces in nN) so σ = Σ x̂ f / (J a³ / a)."""
+    external = -nodal_force[boundary]
+    return np.einsum("bi,bj->ij", deformed[boundary], external) / (J * rve_side**2)

@@ -1,0 +1,81 @@
+"""A fiber network: nodes in [−0.5, 0.5]³, two-node fibers, boundary nodes on the cube faces.
+
+Libraries of networks are npz files that record the generator, its parameters and
+seed next to the arrays, so a library can be regenerated and checked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+BOUNDARY_TOLERANCE = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class Network:
+    """Reference configuration: ``nodes`` (n, 3), ``fibers`` (m, 2) node indices,
+    ``boundary`` (n,) bool — nodes on a cube face, moved affinely by F."""
+
+    nodes: np.ndarray
+    fibers: np.ndarray
+    boundary: np.ndarray
+
+    def __post_init__(self):
+        nodes, fibers, boundary = (np.asarray(a) for a in (self.nodes, self.fibers, self.boundary))
+        if nodes.ndim != 2 or nodes.shape[1] != 3 or not np.all(np.isfinite(nodes)):
+            raise ValueError(f"network.nodes must be a finite (n, 3) array, got shape {nodes.shape}")
+        if fibers.ndim != 2 or fibers.shape[1] != 2 or not np.issubdtype(fibers.dtype, np.integer):
+            raise ValueError(f"network.fibers must be an integer (m, 2) array, got {fibers.dtype} {fibers.shape}")
+        if fibers.size and (fibers.min() < 0 or fibers.max() >= len(nodes)):
+            raise ValueError("network.fibers must index existing nodes")
+        if boundary.shape != (len(nodes),) or boundary.dtype != bool:
+            raise ValueError(f"network.boundary must be a bool array of shape ({len(nodes)},)")
+        if np.any(np.abs(nodes) > 0.5 + BOUNDARY_TOLERANCE):
+            raise ValueError("network.nodes must lie in the cube [-0.5, 0.5]^3")
+        lengths = np.linalg.norm(nodes[fibers[:, 1]] - nodes[fibers[:, 0]], axis=1)
+        if np.any(lengths <= 0.0):
+            raise ValueError("network.fibers must have positive length")
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.linalg.norm(self.nodes[self.fibers[:, 1]] - self.nodes[self.fibers[:, 0]], axis=1)
+
+    @property
+    def total_length(self) -> float:
+        return float(self.lengths.sum())
+
+    @property
+    def interior(self) -> np.ndarray:
+        return np.nonzero(~self.boundary)[0]
+
+    def connectivity(self) -> np.ndarray:
+        """Fibers meeting at each interior crosslink."""
+        degree = np.bincount(self.fibers.ravel(), minlength=len(self.nodes))
+        return degree[~self.boundary]
+
+
+def save_library(path: str | Path, networks: list[Network], generator: str, parameters: dict, seed: int) -> Path:
+    """Write a library (npz) with its provenance; written to a temporary name first."""
+    path = Path(path)
+    arrays = {}
+    for i, net in enumerate(networks):
+        arrays[f"nodes_{i}"], arrays[f"fibers_{i}"], arrays[f"boundary_{i}"] = net.nodes, net.fibers, net.boundary
+    meta = {"generator": generator, "parameters": parameters, "seed": seed, "count": len(networks)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, metadata=np.array(json.dumps(meta)), **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_library(path: str | Path) -> tuple[list[Network], dict]:
+    """(networks, metadata) from a library file."""
+    with np.load(Path(path)) as data:
+        meta = json.loads(str(data["metadata"]))
+        networks = [Network(data[f"nodes_{i}"], data[f"fibers_{i}"], data[f"boundary_{i}"])
+                    for i in range(meta["count"])]
+    return networks, meta

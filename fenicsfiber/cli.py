@@ -33,7 +33,17 @@ def main(argv=None) -> int:
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         if name == "sweep":
             p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
+    networks = sub.add_parser("networks", help="fiber-network libraries").add_subparsers(dest="action", required=True)
+    gen = networks.add_parser("generate", help="generate a seeded network library (npz)")
+    gen.add_argument("--type", required=True, choices=["growth", "delaunay"])
+    gen.add_argument("--count", type=int, required=True)
+    gen.add_argument("--seed", type=int, required=True)
+    gen.add_argument("-o", "--output", required=True)
+    stats = networks.add_parser("stats", help="print a library's statistics beside the paper's")
+    stats.add_argument("library")
     args = parser.parse_args(argv)
+    if args.command == "networks":
+        return _networks(args)
 
     from mpi4py import MPI
 
@@ -61,6 +71,23 @@ def main(argv=None) -> int:
     except ConvergenceError as err:
         print(f"fenicsfiber: {err}", file=sys.stderr)
         return 3
+    return 0
+
+
+def _networks(args) -> int:
+    from fenicsfiber.networks.library import generate_library, library_statistics, statistics_table
+
+    try:
+        if args.action == "generate":
+            print(generate_library(args.type, args.count, args.seed, args.output))
+        else:
+            stats, meta = library_statistics(args.library)
+            print(f"{args.library}: {meta['count']} {meta['generator']} networks, seed {meta['seed']}, "
+                  f"parameters {meta['parameters']}")
+            print(statistics_table(stats, meta["generator"]))
+    except SceneError as err:
+        print(f"fenicsfiber: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,0 +1,237 @@
+"""Seeded network generators in the cube [−0.5, 0.5]³ (MODEL.md §3).
+
+- Delaunay: random points in a box larger than the cube, Delaunay tetrahedralisation
+  (scipy), every edge a fiber, clipped to the cube (cut points become boundary
+  nodes), largest connected cluster kept.
+- Growth: random nucleation points with random directions; fibers grow from both
+  ends; a tip that comes within ``capture_radius`` of another fiber stops there and
+  crosslinks (a T-junction splitting the met fiber); a tip reaching a cube face
+  becomes a boundary node.
+
+Both end with ``clean_network``: only clusters touching the boundary, no dangling
+(degree-1) interior nodes, and degree-2 interior nodes merged into one fiber.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fenicsfiber.networks.network import BOUNDARY_TOLERANCE, Network
+
+#: Defaults tuned against the paper's statistics table (tests/test_generators.py). The
+#: Delaunay total length comes out ~6 % short of the paper's when the fiber count matches:
+#: a clipped Delaunay network of ~470 fibers has a mean fiber length of ~0.355, not 0.38.
+DELAUNAY_DEFAULTS = {"points": 73.0, "margin": 0.01, "spacing": 0.18}
+GROWTH_DEFAULTS = {"seeds": 190, "capture_radius": 0.0225, "step": 0.01}
+
+
+#: Nodes closer than this (nondimensional) are one node.
+MERGE_DISTANCE = 1e-6
+
+
+def _on_boundary(nodes):
+    return np.any(np.abs(nodes) >= 0.5 - BOUNDARY_TOLERANCE, axis=1)
+
+
+def _clip_segment(p, q):
+    """The part of segment p→q inside the cube as (a, b) parameters in [0, 1], or None."""
+    d = q - p
+    t0, t1 = 0.0, 1.0
+    for k in range(3):
+        if abs(d[k]) < 1e-15:
+            if abs(p[k]) > 0.5:
+                return None
+            continue
+        ta, tb = sorted(((-0.5 - p[k]) / d[k], (0.5 - p[k]) / d[k]))
+        t0, t1 = max(t0, ta), min(t1, tb)
+    return (t0, t1) if t1 - t0 > 1e-9 else None
+
+
+def clean_network(nodes: np.ndarray, fibers: np.ndarray) -> Network:
+    """Keep the clusters that touch the boundary, drop dangling interior nodes
+    repeatedly, merge degree-2 interior nodes (the two fibers become one straight
+    fiber between the outer nodes), and renumber."""
+    from scipy.spatial import cKDTree
+
+    nodes = np.asarray(nodes, float)
+    fibers = np.asarray(fibers, np.int64)
+    # coincident nodes (a tip that lands on another fiber's end) become one node
+    same = np.arange(len(nodes))
+    for a, b in sorted(cKDTree(nodes).query_pairs(MERGE_DISTANCE)):
+        ra, rb = _root(same, a), _root(same, b)
+        same[max(ra, rb)] = min(ra, rb)
+    fibers = np.array([[_root(same, a), _root(same, b)] for a, b in fibers], np.int64).reshape(-1, 2)
+    boundary = _on_boundary(nodes)
+    nodes[boundary] = np.clip(nodes[boundary], -0.5, 0.5)
+    fibers = fibers[fibers[:, 0] != fibers[:, 1]]
+    fibers = np.unique(np.sort(fibers, axis=1), axis=0)
+    while True:  # pruning can leave degree-2 nodes and merging can leave dangling ones
+        pruned = _prune(nodes, fibers, boundary)
+        merged = _merge_degree_two(pruned, boundary)
+        done = len(merged) == len(fibers)  # neither step can add fibers
+        fibers = merged
+        if done:
+            break
+    used = np.unique(fibers)
+    renumber = -np.ones(len(nodes), np.int64)
+    renumber[used] = np.arange(len(used))
+    return Network(nodes[used], renumber[fibers], boundary[used])
+
+
+def _root(parent, i):
+    while parent[i] != i:
+        i = parent[i]
+    return i
+
+
+def _prune(nodes, fibers, boundary):
+    """Drop clusters that do not touch the boundary and dangling interior nodes, repeatedly."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(nodes)
+    while len(fibers):
+        graph = coo_matrix((np.ones(len(fibers)), (fibers[:, 0], fibers[:, 1])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        keep = np.isin(label[fibers[:, 0]], np.unique(label[boundary]))
+        degree = np.bincount(fibers[keep].ravel(), minlength=n)
+        dangling = (degree == 1) & ~boundary
+        drop = ~keep | dangling[fibers[:, 0]] | dangling[fibers[:, 1]]
+        if not drop.any():
+            break
+        fibers = fibers[~drop]
+    return fibers
+
+
+def _merge_degree_two(fibers, boundary):
+    """Replace each interior node with two fibers by one fiber between its neighbours
+    (if that fiber exists already, both are dropped and pruning goes on)."""
+    edges = {tuple(f) for f in fibers.tolist()}
+    incident = {}
+    for a, b in edges:
+        incident.setdefault(a, set()).add((a, b))
+        incident.setdefault(b, set()).add((a, b))
+    for node in [v for v, inc in incident.items() if len(inc) == 2 and not boundary[v]]:
+        inc = incident[node]
+        if len(inc) != 2:
+            continue
+        (a1, b1), (a2, b2) = inc
+        u, w = (a1 if b1 == node else b1), (a2 if b2 == node else b2)
+        for e in inc.copy():
+            edges.discard(e)
+            for v in e:
+                incident[v].discard(e)
+        new = (min(u, w), max(u, w))
+        if new not in edges:
+            edges.add(new)
+            incident[u].add(new)
+            incident[w].add(new)
+    return np.array(sorted(edges), np.int64).reshape(-1, 2)
+
+
+def hard_core_points(rng, count: int, low: float, high: float, spacing: float) -> np.ndarray:
+    """Random sequential addition: up to ``count`` uniform points in [low, high]³, no two
+    closer than ``spacing`` (candidates that come too close are rejected)."""
+    points = np.empty((count, 3))
+    n, tries = 0, 0
+    while n < count and tries < 200 * count:
+        tries += 1
+        p = rng.uniform(low, high, 3)
+        if n == 0 or np.min(np.sum((points[:n] - p) ** 2, axis=1)) >= spacing**2:
+            points[n] = p
+            n += 1
+    return points[:n]
+
+
+def delaunay_network(rng: np.random.Generator, points: float = DELAUNAY_DEFAULTS["points"],
+                     margin: float = DELAUNAY_DEFAULTS["margin"],
+                     spacing: float = DELAUNAY_DEFAULTS["spacing"]) -> Network:
+    """Delaunay network of ``points`` points per unit volume in the box
+    [−0.5 − margin, 0.5 + margin]³, no two closer than ``spacing`` (a hard-core process:
+    plain uniform points give too many short fibers for the paper's statistics)."""
+    from scipy.spatial import Delaunay
+
+    side = 1.0 + 2.0 * margin
+    seeds = hard_core_points(rng, int(round(points * side**3)), -0.5 - margin, 0.5 + margin, spacing)
+    tets = Delaunay(seeds).simplices
+    edges = np.unique(np.sort(np.concatenate([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]),
+                      axis=1), axis=0)
+    inside = np.all(np.abs(seeds) < 0.5, axis=1)
+    nodes = list(seeds)
+    fibers = []
+    for a, b in edges:
+        if inside[a] and inside[b]:
+            fibers.append((a, b))
+            continue
+        clipped = _clip_segment(seeds[a], seeds[b])
+        if clipped is None:
+            continue
+        ends = []
+        for node, t in ((a, clipped[0]), (b, clipped[1])):
+            if inside[node]:
+                ends.append(node)
+            else:
+                nodes.append(seeds[a] + t * (seeds[b] - seeds[a]))
+                ends.append(len(nodes) - 1)
+        fibers.append(tuple(ends))
+    return clean_network(np.array(nodes), np.array(fibers))
+
+
+def _exit_parameter(c, d, sign):
+    """Line parameter s (≥ 0 along sign·d) where c + s d leaves the cube."""
+    direction = sign * d
+    with np.errstate(divide="ignore"):
+        t = np.where(direction > 0, (0.5 - c) / direction, np.where(direction < 0, (-0.5 - c) / direction, np.inf))
+    return sign * t.min()
+
+
+def growth_network(rng: np.random.Generator, seeds: int = GROWTH_DEFAULTS["seeds"],
+                   capture_radius: float = GROWTH_DEFAULTS["capture_radius"],
+                   step: float = GROWTH_DEFAULTS["step"]) -> Network:
+    """Growth network: ``seeds`` nucleation points with random directions, both tips
+    advancing ``step`` per round until they reach a face or come within
+    ``capture_radius`` of another fiber (then a T-junction on that fiber)."""
+    centre = rng.uniform(-0.5, 0.5, (seeds, 3))
+    direction = rng.standard_normal((seeds, 3))
+    direction /= np.linalg.norm(direction, axis=1)[:, None]
+    extent = np.zeros((seeds, 2))  # line parameters of the (−, +) tips
+    limit = np.array([[_exit_parameter(centre[i], direction[i], s) for s in (-1.0, 1.0)] for i in range(seeds)])
+    active = np.ones((seeds, 2), bool)
+    nodes, on_fiber, tip_node = [], [[] for _ in range(seeds)], -np.ones((seeds, 2), np.int64)
+    sign = np.array([-1.0, 1.0])
+    while active.any():
+        fib, end = np.nonzero(active)
+        s_new = extent[fib, end] + sign[end] * step
+        reached = np.abs(s_new) >= np.abs(limit[fib, end])
+        s_new = np.where(reached, limit[fib, end], s_new)
+        tips = centre[fib] + s_new[:, None] * direction[fib]
+        # distance from each moving tip to every fiber as it stood at the start of the round
+        rel = tips[:, None, :] - centre[None, :, :]
+        t = np.clip(np.einsum("tfk,fk->tf", rel, direction), extent[None, :, 0], extent[None, :, 1])
+        closest = centre[None, :, :] + t[..., None] * direction[None, :, :]
+        dist = np.linalg.norm(tips[:, None, :] - closest, axis=2)
+        dist[np.arange(len(fib)), fib] = np.inf
+        hit_fiber = np.argmin(dist, axis=1)
+        hit = dist[np.arange(len(fib)), hit_fiber] < capture_radius
+        for k in range(len(fib)):
+            i, e = fib[k], end[k]
+            if hit[k]:
+                j = hit_fiber[k]
+                nodes.append(closest[k, j])
+                node = len(nodes) - 1
+                on_fiber[j].append((t[k, j], node))
+                extent[i, e] = s_new[k]
+                tip_node[i, e] = node
+                active[i, e] = False
+            elif reached[k]:
+                nodes.append(tips[k])
+                tip_node[i, e] = len(nodes) - 1
+                extent[i, e] = s_new[k]
+                active[i, e] = False
+            else:
+                extent[i, e] = s_new[k]
+    fibers = []
+    for i in range(seeds):
+        chain = sorted([(extent[i, 0], tip_node[i, 0]), (extent[i, 1], tip_node[i, 1])] + on_fiber[i])
+        fibers.extend((a[1], b[1]) for a, b in zip(chain, chain[1:]))
+    return clean_network(np.array(nodes), np.array(fibers))

@@ -1,0 +1,78 @@
+"""Network libraries: generate (seeded, reproducible), summarise against the paper's table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.networks.generators import DELAUNAY_DEFAULTS, GROWTH_DEFAULTS, delaunay_network, growth_network
+from fenicsfiber.networks.measures import orientation_tensor
+from fenicsfiber.networks.network import Network, load_library, save_library
+
+GENERATORS = {"growth": (growth_network, GROWTH_DEFAULTS), "delaunay": (delaunay_network, DELAUNAY_DEFAULTS)}
+
+#: MODEL.md §3 table: (mean, SD) per property.
+PAPER_STATISTICS = {
+    "growth": {"fibers": (338, 30), "fiber_length": (0.28, 0.23), "total_length": (94.79, 7.21),
+               "connectivity": (3.0, 0.0), "eigenvalues": ((0.29, 0.33, 0.38), (0.02, 0.01, 0.02))},
+    "delaunay": {"fibers": (470, 9), "fiber_length": (0.38, 0.16), "total_length": (178.35, 6.49),
+                 "connectivity": (13.26, 3.75), "eigenvalues": ((0.31, 0.33, 0.36), (0.01, 0.01, 0.01))},
+}
+
+
+def generate(kind: str, count: int, seed: int, **parameters) -> tuple[list[Network], dict]:
+    """``count`` networks of type ``kind`` from ``seed``; returns (networks, parameters used)."""
+    if kind not in GENERATORS:
+        raise SceneError(f"network type must be one of {sorted(GENERATORS)}, got {kind!r}")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise SceneError(f"network count must be an integer >= 1, got {count!r}")
+    generator, defaults = GENERATORS[kind]
+    unknown = set(parameters) - set(defaults)
+    if unknown:
+        raise SceneError(f"unknown {kind} generator parameter(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
+    used = {**defaults, **parameters}
+    rng = np.random.default_rng(seed)
+    return [generator(rng, **used) for _ in range(count)], used
+
+
+def generate_library(kind: str, count: int, seed: int, path: str | Path, **parameters) -> Path:
+    networks, used = generate(kind, count, seed, **parameters)
+    return save_library(path, networks, kind, used, seed)
+
+
+def statistics(networks: list[Network]) -> dict:
+    """The paper's statistics table for a library: (mean, SD) of fibers per network,
+    fiber length, total length, interior connectivity and sorted Ω eigenvalues."""
+    fibers = np.array([len(n.fibers) for n in networks])
+    lengths = np.concatenate([n.lengths for n in networks])
+    totals = np.array([n.total_length for n in networks])
+    connectivity = np.concatenate([n.connectivity() for n in networks])
+    eig = np.array([np.linalg.eigvalsh(orientation_tensor(n.nodes, n.fibers)) for n in networks])
+    pair = lambda a: (float(np.mean(a)), float(np.std(a)))
+    return {
+        "networks": len(networks), "fibers": pair(fibers), "fiber_length": pair(lengths),
+        "total_length": pair(totals), "connectivity": pair(connectivity),
+        "eigenvalues": (tuple(eig.mean(axis=0).tolist()), tuple(eig.std(axis=0).tolist())),
+    }
+
+
+def statistics_table(stats: dict, kind: str | None) -> str:
+    from fenicsfiber.io.tables import format_table
+
+    ref = PAPER_STATISTICS.get(kind, {})
+    rows = []
+    for key in ("fibers", "fiber_length", "total_length", "connectivity"):
+        paper = ref.get(key, (None, None))
+        rows.append([key, stats[key][0], stats[key][1], paper[0], paper[1]])
+    for i in range(3):
+        paper = ref.get("eigenvalues", ((None,) * 3, (None,) * 3))
+        rows.append([f"eigenvalue {i + 1}", stats["eigenvalues"][0][i], stats["eigenvalues"][1][i],
+                     paper[0][i], paper[1][i]])
+    return format_table(["property", "mean", "SD", "paper mean", "paper SD"], rows)
+
+
+def library_statistics(path: str | Path) -> tuple[dict, dict]:
+    networks, meta = load_library(path)
+    return statistics(networks), meta

@@ -1,0 +1,75 @@
+"""Network generators against the paper's statistics table (MODEL.md §3)."""
+
+import numpy as np
+import pytest
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.networks.generators import clean_network
+from fenicsfiber.networks.library import PAPER_STATISTICS, generate, statistics
+
+COUNT = 12
+
+
+@pytest.fixture(scope="module", params=["growth", "delaunay"])
+def library(request):
+    networks, _ = generate(request.param, COUNT, seed=2016)
+    return request.param, networks
+
+
+def test_statistics_match_paper(library):
+    kind, networks = library
+    ours, paper = statistics(networks), PAPER_STATISTICS[kind]
+    for key in ("fibers", "fiber_length", "connectivity"):
+        mean, sd = paper[key]
+        assert abs(ours[key][0] - mean) <= max(sd, 1e-9 + 0.01 * mean), (key, ours[key], paper[key])
+    # Delaunay: a clipped Delaunay network of ~470 fibers is ~6 % short in total length
+    # (mean fiber length ~0.355, not 0.38): within 2 SD; growth within 1 SD.
+    mean, sd = paper["total_length"]
+    assert abs(ours["total_length"][0] - mean) <= (2 if kind == "delaunay" else 1) * sd
+    for ours_eig, mean, sd in zip(ours["eigenvalues"][0], *paper["eigenvalues"]):
+        assert abs(ours_eig - mean) <= sd
+
+
+def test_networks_are_clean(library):
+    kind, networks = library
+    for net in networks:
+        degree = np.bincount(net.fibers.ravel(), minlength=len(net.nodes))
+        assert np.all(degree[net.boundary] >= 1)
+        assert np.all(degree[~net.boundary] >= 3)  # no dangling, no kinks
+        on_face = np.any(np.isclose(np.abs(net.nodes), 0.5), axis=1)
+        assert np.array_equal(on_face, net.boundary)
+        if kind == "growth":
+            assert np.mean(degree[~net.boundary] == 3) > 0.97
+
+
+def test_generation_is_reproducible():
+    a, _ = generate("growth", 2, seed=5)
+    b, _ = generate("growth", 2, seed=5)
+    c, _ = generate("growth", 2, seed=6)
+    assert all(np.array_equal(x.nodes, y.nodes) for x, y in zip(a, b))
+    assert not np.array_equal(a[0].nodes, c[0].nodes)
+
+
+def test_clean_network_prunes_and_merges():
+    # boundary(0) - 1 - 2 - boundary(3) with a dangling 4 off node 1 and a floating pair 5-6
+    nodes = np.array([[-0.5, 0, 0], [-0.2, 0, 0], [0.1, 0, 0], [0.5, 0, 0], [-0.2, 0.2, 0],
+                      [0, 0.1, 0.1], [0.1, 0.1, 0.1]])
+    net = clean_network(nodes, np.array([[0, 1], [1, 2], [2, 3], [1, 4], [5, 6]]))
+    assert len(net.nodes) == 2 and net.fibers.tolist() == [[0, 1]] and net.boundary.all()
+
+
+def test_bad_generator_input():
+    with pytest.raises(SceneError, match="network type"):
+        generate("voronoi", 1, 0)
+    with pytest.raises(SceneError, match="count"):
+        generate("growth", 0, 0)
+    with pytest.raises(SceneError, match="unknown growth"):
+        generate("growth", 1, 0, spacing=0.1)
+
+
+def test_cli_generate_and_stats(tmp_path):
+    from fenicsfiber.cli import main
+
+    lib = tmp_path / "lib.npz"
+    assert main(["networks", "generate", "--type", "delaunay", "--count", "2", "--seed", "3", "-o", str(lib)]) == 0
+    assert main(["networks", "stats", str(lib)]) == 0

@@ -69,9 +69,17 @@ def main():
                                       r["wall_time_s"], r["fa_displacement_um"], r["displacement_error_vs_finest"],
                                       r.get("displacement_change_from_coarser"), r["fa_stress_nodal_Pa"],
                                       r["fa_stress_gauss_Pa"], r["stress_error_vs_finest"]] for r in records]))
-        print("\nThe default (level 1: 0.6 µm at the FA, the paper's 22 FA nodes) is the coarsest level whose"
-              "\nFA displacement changes by < 1 % on the next refinement (the paper's criterion), see 'change u'."
-              "\nPoint loads make the FA stress mesh-dependent: it does not converge under refinement.")
+        for h in args.thickness:
+            rows = [r for r in records if r["thickness_um"] == h]
+            # the paper's criterion: refine until the next refinement changes ū_FA by < 1 %
+            chosen = next((coarse for coarse, fine in zip(rows, rows[1:])
+                           if fine["displacement_change_from_coarser"] < 0.01), None)
+            default = next((r for r in rows if r["level"] == 1.0), None)
+            print(f"h = {h:g} µm: the < 1 % criterion picks "
+                  + (f"fine size {chosen['fine_size_um']:.3g} µm" if chosen else "no tested level")
+                  + (f"; the default 0.6 µm (the paper's 22 FA nodes) is {default['displacement_error_vs_finest']:.2%}"
+                     f" from the finest level" if default else ""))
+        print("Point loads make the FA stress mesh-dependent: it does not converge under refinement.")
         out = Path(args.output)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"integration": args.integration, "ranks": comm.size, "records": records}, indent=2))

@@ -1,0 +1,410 @@
+"""numba kernels: equilibrium of one network for a given F, and its stress and tangent.
+
+Per network the unknowns are the interior node positions (nondimensional).  The
+energy U = Σ_f ∫ T dl is minimised by Newton's method on the exact Hessian with
+three safeguards for floppy (ball-joint, connectivity-3) networks:
+
+- zero pivots of the semidefinite Cholesky factor are dropped, so steps have no
+  component along exact zero-energy modes, where the equilibrium is not unique;
+- an indefinite Hessian (compressed fibers) is shifted, Levenberg–Marquardt style;
+- a step is accepted on the energy change, summed fiber by fiber with Gauss
+  quadrature of ∫ T dl (the difference U_new − U_old cancels near convergence),
+  against the quadratic model's prediction.
+
+Convergence: max |interior force| ≤ atol·EfAf + rtol·max |fiber force|.
+The tangent comes from static condensation with the converged factorisation; the
+interior sensitivity dx/dF it yields is also the predictor for the next F.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+_GAUSS_S = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
+_GAUSS_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
+
+#: Return codes of ``solve_network``.
+CONVERGED, NOT_CONVERGED, NON_FINITE = 0, 1, 2
+
+
+@njit(cache=True)
+def _positions(F, X, node_dof, x_int, pos):
+    for a in range(X.shape[0]):
+        d = node_dof[a]
+        if d < 0:
+            for i in range(3):
+                pos[a, i] = F[i, 0] * X[a, 0] + F[i, 1] * X[a, 1] + F[i, 2] * X[a, 2]
+        else:
+            for i in range(3):
+                pos[a, i] = x_int[d + i]
+
+
+@njit(cache=True)
+def _fiber_state(pos, fibers, L, EfAf, B, f, out_n):
+    p, q = fibers[f, 0], fibers[f, 1]
+    l2 = 0.0
+    for i in range(3):
+        out_n[i] = pos[q, i] - pos[p, i]
+        l2 += out_n[i] ** 2
+    l = math.sqrt(l2)
+    for i in range(3):
+        out_n[i] /= l
+    lam = l / L[f]
+    ex = math.exp(0.5 * B * (lam * lam - 1.0))
+    T = EfAf / B * (ex - 1.0)
+    k = EfAf * lam * ex / L[f]
+    return l, T, k
+
+
+@njit(cache=True)
+def _fiber_force(l, L, EfAf, B):
+    lam = l / L
+    return EfAf / B * math.expm1(0.5 * B * (lam * lam - 1.0))
+
+
+@njit(cache=True)
+def _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals):
+    """Interior gradient g and Hessian values; returns max |T| over fibers."""
+    g[:] = 0.0
+    vals[:] = 0.0
+    n = np.empty(3)
+    Kf = np.empty((3, 3))
+    tmax = 0.0
+    for f in range(fibers.shape[0]):
+        l, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
+        tmax = max(tmax, abs(T))
+        p, q = fibers[f, 0], fibers[f, 1]
+        dp, dq = node_dof[p], node_dof[q]
+        for i in range(3):
+            if dq >= 0:
+                g[dq + i] += T * n[i]
+            if dp >= 0:
+                g[dp + i] -= T * n[i]
+        if dp < 0 and dq < 0:
+            continue
+        geo = T / l
+        for r in range(3):
+            for c in range(3):
+                Kf[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+        for block in range(4):
+            sign = 1.0 if block < 2 else -1.0
+            for r in range(3):
+                for c in range(3):
+                    at = fiber_map[f, 9 * block + 3 * r + c]
+                    if at >= 0:
+                        vals[at] += sign * Kf[r, c]
+    return tmax
+
+
+@njit(cache=True)
+def _cholesky(colptr, rowidx, rowptr, rowcol, rowoff, vals, shift, work, dropped, drop_tol):
+    """In-place left-looking Cholesky of (A + shift I) (lower CSC, diagonal first).
+    Zero pivots (≤ drop_tol · A_jj) drop their column; a negative one returns False."""
+    ndof = len(colptr) - 1
+    for j in range(ndof):
+        start, stop = colptr[j], colptr[j + 1]
+        diag0 = vals[start]
+        for t in range(start, stop):
+            work[rowidx[t]] = vals[t]
+        work[j] += shift
+        for t in range(rowptr[j], rowptr[j + 1]):
+            k, off = rowcol[t], rowoff[t]
+            ljk = vals[off]
+            if ljk == 0.0:
+                continue
+            for s in range(off, colptr[k + 1]):
+                work[rowidx[s]] -= vals[s] * ljk
+        d = work[j]
+        scale = drop_tol * (abs(diag0) + shift) + 1e-300
+        if d < -scale:
+            for t in range(start, stop):
+                work[rowidx[t]] = 0.0
+            return False
+        if d <= scale:
+            dropped[j] = True
+            for t in range(start, stop):
+                vals[t] = 0.0
+                work[rowidx[t]] = 0.0
+            continue
+        dropped[j] = False
+        s = math.sqrt(d)
+        vals[start] = s
+        work[j] = 0.0
+        for t in range(start + 1, stop):
+            vals[t] = work[rowidx[t]] / s
+            work[rowidx[t]] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _solve(colptr, rowidx, vals, dropped, b):
+    """b ← (L Lᵀ)⁺ b with dropped columns giving zero components."""
+    ndof = len(colptr) - 1
+    for j in range(ndof):
+        if dropped[j]:
+            b[j] = 0.0
+            continue
+        b[j] /= vals[colptr[j]]
+        for t in range(colptr[j] + 1, colptr[j + 1]):
+            b[rowidx[t]] -= vals[t] * b[j]
+    for j in range(ndof - 1, -1, -1):
+        if dropped[j]:
+            b[j] = 0.0
+            continue
+        s = b[j]
+        for t in range(colptr[j] + 1, colptr[j + 1]):
+            s -= vals[t] * b[rowidx[t]]
+        b[j] = s / vals[colptr[j]]
+
+
+@njit(cache=True)
+def _energy_change_and_model(pos, trial, fibers, L, EfAf, B, node_dof, g, step):
+    """(ΔU summed fiber by fiber, quadratic-model prediction g·Δ + ½ Δᵀ K Δ)."""
+    dU = 0.0
+    quad = 0.0
+    n = np.empty(3)
+    delta = np.empty(3)
+    for f in range(fibers.shape[0]):
+        p, q = fibers[f, 0], fibers[f, 1]
+        l0, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
+        l1 = 0.0
+        for i in range(3):
+            l1 += (trial[q, i] - trial[p, i]) ** 2
+        l1 = math.sqrt(l1)
+        acc = 0.0
+        for s in range(3):
+            acc += _GAUSS_W[s] * _fiber_force(l0 + _GAUSS_S[s] * (l1 - l0), L[f], EfAf, B)
+        dU += (l1 - l0) * acc
+        dp, dq = node_dof[p], node_dof[q]
+        if dp < 0 and dq < 0:
+            continue
+        for i in range(3):
+            delta[i] = (step[dq + i] if dq >= 0 else 0.0) - (step[dp + i] if dp >= 0 else 0.0)
+        dn = delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2]
+        dd = delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2
+        quad += 0.5 * (k * dn * dn + T / l0 * (dd - dn * dn))
+    gd = 0.0
+    for i in range(len(g)):
+        gd += g[i] * step[i]
+    return dU, gd + quad
+
+
+@njit(cache=True)
+def _factor(A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, mu, work, dropped, drop_tol):
+    """Factor A + μ·(mean diagonal)·I, raising μ until it is positive semidefinite; returns μ (−1 on failure)."""
+    ndof = len(colptr) - 1
+    scale = 0.0
+    for j in range(ndof):
+        scale += abs(A[colptr[j]])
+    scale = scale / max(ndof, 1) + 1e-300
+    while True:
+        Lv[:] = A
+        if _cholesky(colptr, rowidx, rowptr, rowcol, rowoff, Lv, mu * scale, work, dropped, drop_tol):
+            return mu
+        mu = max(10.0 * mu, 1e-8)
+        if mu > 1e8:
+            return -1.0
+
+
+@njit(cache=True)
+def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, rowcol, rowoff,
+                  EfAf, B, inv_a2, rtol, atol, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
+    """Equilibrate one network at F (x_int in/out); fill τ = Jσ (kPa) and, if asked,
+    dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF."""
+    ndof = len(colptr) - 1
+    nnz = len(rowidx)
+    pos = np.empty((X.shape[0], 3))
+    trial = np.empty((X.shape[0], 3))
+    g = np.empty(ndof)
+    A = np.empty(nnz)
+    Lv = np.empty(nnz)
+    work = np.zeros(ndof)
+    dropped = np.zeros(ndof, np.bool_)
+    step = np.empty(ndof)
+    x_try = np.empty(ndof)
+    drop_tol = 1e-11
+    _positions(F, X, node_dof, x_int, pos)
+    mu = 0.0
+    it = 0
+    code = NOT_CONVERGED
+    res = np.inf
+    while True:
+        tmax = _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A)
+        res = 0.0
+        for i in range(ndof):
+            res = max(res, abs(g[i]))
+        if not np.isfinite(res):
+            code = NON_FINITE
+            break
+        converged = res <= atol * EfAf + rtol * tmax
+        if converged and not (want_tangent or want_sensitivity):
+            code = CONVERGED
+            break
+        mu = _factor(A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, 0.0 if converged else mu,
+                     work, dropped, drop_tol)
+        if mu < 0.0:
+            break
+        if converged:
+            code = CONVERGED
+            break
+        if it >= max_it:
+            break
+        accepted = False
+        while it < max_it:
+            for i in range(ndof):
+                step[i] = -g[i]
+            _solve(colptr, rowidx, Lv, dropped, step)
+            for i in range(ndof):
+                x_try[i] = x_int[i] + step[i]
+            _positions(F, X, node_dof, x_try, trial)
+            dU, model = _energy_change_and_model(pos, trial, fibers, L, EfAf, B, node_dof, g, step)
+            it += 1
+            if model < 0.0 and np.isfinite(dU) and dU <= 0.1 * model:
+                x_int[:] = x_try
+                pos[:] = trial
+                if dU <= 0.75 * model:
+                    mu = 0.0 if mu < 1e-6 else 0.1 * mu
+                accepted = True
+                break
+            mu = _factor(A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, max(10.0 * mu, 1e-6),
+                         work, dropped, drop_tol)
+            if mu < 0.0:
+                break
+        if not accepted:
+            break
+    _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, dropped,
+                        tau, dtau, sens, code == CONVERGED and want_tangent,
+                        code == CONVERGED and want_sensitivity)
+    return code, it, res
+
+
+@njit(cache=True)
+def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, dropped,
+                        tau, dtau, sens, want_tangent, want_sensitivity):
+    ndof = len(colptr) - 1
+    n = np.empty(3)
+    tau[:, :] = 0.0
+    M = np.zeros((3, 3))  # Σ_b X_b ⊗ f_b
+    need_z = want_tangent or want_sensitivity
+    R = np.zeros((ndof, 9)) if need_z else np.zeros((0, 9))
+    Kf = np.empty((3, 3))
+    for f in range(fibers.shape[0]):
+        p, q = fibers[f, 0], fibers[f, 1]
+        dp, dq = node_dof[p], node_dof[q]
+        if dp >= 0 and dq >= 0:
+            continue
+        l, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
+        for a, sign in ((p, -1.0), (q, 1.0)):
+            if node_dof[a] < 0:
+                for i in range(3):
+                    for j in range(3):
+                        tau[i, j] += inv_a2 * pos[a, i] * sign * T * n[j]
+                        M[i, j] += X[a, i] * sign * T * n[j]
+        if need_z and (dp >= 0 or dq >= 0):
+            geo = T / l
+            for r in range(3):
+                for c in range(3):
+                    Kf[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+            a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
+            da = node_dof[a]
+            for r in range(3):
+                for kk in range(3):
+                    for ll in range(3):
+                        R[da + r, 3 * kk + ll] += Kf[r, kk] * X[b, ll]
+    if not need_z:
+        return
+    Z = R  # solved in place: Z = K⁻¹ R = dx_int/dF
+    col = np.empty(ndof)
+    for c in range(9):
+        for i in range(ndof):
+            col[i] = Z[i, c]
+        _solve(colptr, rowidx, Lv, dropped, col)
+        for i in range(ndof):
+            Z[i, c] = col[i]
+    if want_sensitivity:
+        for i in range(ndof):
+            for c in range(9):
+                sens[i, c] = Z[i, c]
+    if not want_tangent:
+        return
+    dtau[:] = 0.0
+    for i in range(3):
+        for j in range(3):
+            for ll in range(3):
+                dtau[27 * i + 9 * j + 3 * i + ll] += inv_a2 * M[ll, j]
+    Va = np.empty((3, 9))
+    Vo = np.empty((3, 9))
+    for f in range(fibers.shape[0]):
+        p, q = fibers[f, 0], fibers[f, 1]
+        if node_dof[p] >= 0 and node_dof[q] >= 0:
+            continue
+        l, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
+        geo = T / l
+        for r in range(3):
+            for c in range(3):
+                Kf[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+        for a, o in ((p, q), (q, p)):
+            if node_dof[a] >= 0:
+                continue
+            for V, node in ((Va, a), (Vo, o)):
+                d = node_dof[node]
+                for r in range(3):
+                    for c in range(9):
+                        if d >= 0:
+                            V[r, c] = Z[d + r, c]
+                        else:
+                            V[r, c] = X[node, c % 3] if c // 3 == r else 0.0
+            for j in range(3):
+                for c in range(9):
+                    s = 0.0
+                    for r in range(3):
+                        s += Kf[j, r] * (Va[r, c] - Vo[r, c])
+                    for i in range(3):
+                        dtau[27 * i + 9 * j + c] += inv_a2 * pos[a, i] * s
+
+
+@njit(cache=True, parallel=True)
+def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map,
+                   dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
+                   rtol, atol, max_it, x_state, x_ptr, sens_state, F_last, has_sens, predictor,
+                   want_tangent, tau, dtau, codes, iterations, residuals):
+    """All quadrature points in parallel; each has its own interior positions in x_state."""
+    for qp in prange(F.shape[0]):
+        k = network_of_point[qp]
+        n0, n1 = node_ptr[k], node_ptr[k + 1]
+        f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
+        d0, d1 = dof_ptr[k], dof_ptr[k + 1]
+        z0, z1 = nnz_ptr[k], nnz_ptr[k + 1]
+        ndof = d1 - d0
+        x_int = x_state[x_ptr[qp]:x_ptr[qp + 1]]
+        sens = sens_state[9 * x_ptr[qp]:9 * x_ptr[qp + 1]].reshape(ndof, 9) if predictor else np.zeros((0, 9))
+        Xk = X[n0:n1]
+        dofs = node_dof[n0:n1]
+        if predictor:
+            dF = (F[qp] - F_last[qp]).ravel()
+            if has_sens[qp]:
+                for i in range(ndof):
+                    s = 0.0
+                    for c in range(9):
+                        s += sens[i, c] * dF[c]
+                    x_int[i] += s
+            else:  # affine increment ΔF·X until a sensitivity exists
+                for a in range(n1 - n0):
+                    d = dofs[a]
+                    if d >= 0:
+                        for i in range(3):
+                            for j in range(3):
+                                x_int[d + i] += (F[qp, i, j] - F_last[qp, i, j]) * Xk[a, j]
+        code, it, res = solve_network(
+            F[qp], Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
+            colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
+            rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
+            EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens, tau[qp], dtau[qp], want_tangent)
+        codes[qp], iterations[qp], residuals[qp] = code, it, res
+        if code == CONVERGED:
+            F_last[qp] = F[qp]
+            if predictor:
+                has_sens[qp] = True

@@ -1,0 +1,167 @@
+"""Batched network constitutive model: one network per quadrature point (kPa, nondimensional F).
+
+``NetworkModel.evaluate(F)`` equilibrates every point's network in parallel (numba
+prange) and returns τ = Jσ, σ and, on request, the consistent tangent dτ/dF.  Each
+point keeps its interior node positions; ``commit()`` after a converged macro
+step, ``rollback()`` after a cut-back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fenicsfiber.networks.fiber_law import FiberParameters
+from fenicsfiber.networks.symbolic import analyse
+
+
+class NetworkConvergenceError(RuntimeError):
+    """Some networks did not reach equilibrium; ``failures`` lists (point index, residual)."""
+
+    def __init__(self, failures):
+        self.failures = failures
+        shown = ", ".join(f"#{i} (residual {r:.3e})" for i, r in failures[:8])
+        super().__init__(f"{len(failures)} network(s) did not converge: {shown}"
+                         + (" ..." if len(failures) > 8 else ""))
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverOptions:
+    rtol: float = 1e-9  # × max |fiber force|
+    atol: float = 1e-12  # × Ef·Af
+    max_iterations: int = 60
+    predictor: bool = True  # warm start along dx/dF (affine ΔF·X before a sensitivity exists)
+
+    def __post_init__(self):
+        if not (self.rtol > 0 and self.atol > 0):
+            raise ValueError(f"network solver tolerances must be > 0, got rtol={self.rtol}, atol={self.atol}")
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise ValueError(f"network solver max_iterations must be an integer >= 1, got {self.max_iterations}")
+
+
+@dataclasses.dataclass
+class Report:
+    codes: np.ndarray
+    iterations: np.ndarray
+    residuals: np.ndarray
+
+    @property
+    def converged(self) -> np.ndarray:
+        return self.codes == 0
+
+    @property
+    def failures(self) -> list[tuple[int, float]]:
+        return [(int(i), float(self.residuals[i])) for i in np.nonzero(~self.converged)[0]]
+
+
+class CompiledLibrary:
+    """A list of networks as concatenated arrays with their symbolic factorisations."""
+
+    def __init__(self, networks):
+        if not networks:
+            raise ValueError("a network library needs at least one network")
+        patterns = [analyse(n) for n in networks]
+        cat = lambda arrays: np.ascontiguousarray(np.concatenate(arrays))
+        ptr = lambda sizes: np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.networks = networks
+        self.node_ptr = ptr([len(n.nodes) for n in networks])
+        self.X = cat([n.nodes for n in networks]).astype(np.float64)
+        self.node_dof = cat([p.node_dof for p in patterns])
+        self.fiber_ptr = ptr([len(n.fibers) for n in networks])
+        self.fibers = cat([n.fibers for n in networks]).astype(np.int64)
+        self.L = cat([n.lengths for n in networks])
+        self.fiber_map = cat([p.fiber_map for p in patterns])
+        self.ndof = np.array([p.ndof for p in patterns], np.int64)
+        self.dof_ptr = ptr(self.ndof)
+        self.colptr = cat([p.colptr for p in patterns])
+        self.nnz_ptr = ptr([len(p.rowidx) for p in patterns])
+        self.rowidx = cat([p.rowidx for p in patterns])
+        self.rowptr = cat([p.rowptr for p in patterns])
+        self.rent_ptr = ptr([len(p.rowcol) for p in patterns])
+        self.rowcol = cat([p.rowcol for p in patterns])
+        self.rowoff = cat([p.rowoff for p in patterns])
+        self.total_length = np.array([n.total_length for n in networks])
+        # reference interior positions in elimination order
+        self.x_reference = []
+        for n, p in zip(networks, patterns):
+            x = np.empty(p.ndof)
+            interior = n.interior
+            for a in interior:
+                x[p.node_dof[a]:p.node_dof[a] + 3] = n.nodes[a]
+            self.x_reference.append(x)
+
+
+class NetworkModel:
+    """Networks at ``len(network_of_point)`` quadrature points, drawn from ``library``."""
+
+    def __init__(self, library: CompiledLibrary, fibers: FiberParameters, network_of_point,
+                 options: SolverOptions | None = None):
+        self.library, self.fibers = library, fibers
+        self.options = options or SolverOptions()
+        assignment = np.asarray(network_of_point, np.int64)
+        if assignment.ndim != 1 or assignment.min() < 0 or assignment.max() >= len(library.networks):
+            raise ValueError(f"network_of_point must index the {len(library.networks)} library networks")
+        self.network_of_point = assignment
+        # σ = Σ x̂ f / (J a²), a = sqrt(L̂ Af / φ) the physical RVE side (µm)
+        sides = np.array([fibers.rve_side(t) for t in library.total_length])
+        self.inv_a2 = 1.0 / sides**2
+        sizes = library.ndof[assignment]
+        self.x_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.x = np.concatenate([library.x_reference[k] for k in assignment]) if len(assignment) else np.empty(0)
+        self.sens = np.zeros(9 * len(self.x)) if self.options.predictor else np.zeros(0)
+        self.F_last = np.tile(np.eye(3), (len(assignment), 1, 1))
+        self.has_sens = np.zeros(len(assignment), np.bool_)
+        self.commit()
+
+    @property
+    def points(self) -> int:
+        return len(self.network_of_point)
+
+    def commit(self) -> None:
+        self._saved = (self.x.copy(), self.sens.copy(), self.F_last.copy(), self.has_sens.copy())
+
+    def rollback(self) -> None:
+        x, sens, F_last, has_sens = self._saved
+        self.x[:], self.sens[:], self.F_last[:], self.has_sens[:] = x, sens, F_last, has_sens
+
+    def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True):
+        """τ (points, 3, 3), σ, dτ/dF (points, 3, 3, 3, 3) or None, Report.
+
+        Points whose network did not converge get NaN stress; with ``raise_on_failure``
+        a NetworkConvergenceError names them."""
+        from fenicsfiber.networks import kernel
+
+        F = validate_deformation(F, self.points)
+        n = self.points
+        tau = np.zeros((n, 3, 3))
+        dtau = np.zeros((n, 81)) if tangent else np.zeros((n, 0))
+        report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+        lib, opt = self.library, self.options
+        kernel.evaluate_batch(
+            F, self.network_of_point, lib.node_ptr, lib.X, lib.node_dof, lib.fiber_ptr, lib.fibers, lib.L,
+            lib.fiber_map, lib.dof_ptr, lib.colptr, lib.nnz_ptr, lib.rowidx, lib.rowptr, lib.rent_ptr,
+            lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,
+            opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
+            self.has_sens, opt.predictor, tangent, tau, dtau, report.codes, report.iterations, report.residuals)
+        bad = ~report.converged
+        tau[bad] = np.nan
+        if tangent:
+            dtau[bad] = np.nan
+        if raise_on_failure and bad.any():
+            raise NetworkConvergenceError(report.failures)
+        J = np.linalg.det(F)
+        sigma = tau / J[:, None, None]
+        return tau, sigma, (dtau.reshape(n, 3, 3, 3, 3) if tangent else None), report
+
+
+def validate_deformation(F, points: int) -> np.ndarray:
+    F = np.ascontiguousarray(F, dtype=np.float64)
+    if F.shape != (points, 3, 3):
+        raise ValueError(f"F must have shape ({points}, 3, 3), got {F.shape}")
+    if not np.all(np.isfinite(F)):
+        raise ValueError("F must be finite")
+    J = np.linalg.det(F)
+    if np.any(J <= 0.0):
+        raise ValueError(f"det F must be > 0, got min {J.min():.3e} at point {int(np.argmin(J))}")
+    return F

@@ -66,12 +66,14 @@ def _fiber_force(l, L, EfAf, B):
 
 
 @njit(cache=True)
-def _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals):
-    """Interior gradient g and Hessian values; returns max |T| over fibers."""
+def _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
+    """Interior gradient g, exact Hessian values and the positive semidefinite
+    modification without the compressed fibers' (negative) geometric stiffness;
+    returns max |T| over fibers."""
     g[:] = 0.0
     vals[:] = 0.0
+    vals_mod[:] = 0.0
     n = np.empty(3)
-    Kf = np.empty((3, 3))
     tmax = 0.0
     for f in range(fibers.shape[0]):
         l, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
@@ -86,72 +88,75 @@ def _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals):
         if dp < 0 and dq < 0:
             continue
         geo = T / l
-        for r in range(3):
-            for c in range(3):
-                Kf[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+        geo_mod = max(T, 0.0) / l
         for block in range(4):
             sign = 1.0 if block < 2 else -1.0
             for r in range(3):
                 for c in range(3):
                     at = fiber_map[f, 9 * block + 3 * r + c]
                     if at >= 0:
-                        vals[at] += sign * Kf[r, c]
+                        nn = n[r] * n[c]
+                        eye = 1.0 if r == c else 0.0
+                        vals[at] += sign * ((k - geo) * nn + geo * eye)
+                        vals_mod[at] += sign * ((k - geo_mod) * nn + geo_mod * eye)
     return tmax
 
 
 @njit(cache=True)
-def _cholesky(colptr, rowidx, rowptr, rowcol, rowoff, vals, shift, work, dropped, drop_tol):
-    """In-place left-looking Cholesky of (A + shift I) (lower CSC, diagonal first).
-    Zero pivots (≤ drop_tol · A_jj) drop their column; a negative one returns False."""
+def _factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite):
+    """In place, A = L̃ S L̃ᵀ (lower CSC, diagonal first, left-looking), S = diag(signs) with
+    ±1 pivots and 0 for dropped (zero, ≤ drop_tol·|A_jj|) ones.  Returns False at a
+    negative pivot unless ``allow_indefinite``."""
     ndof = len(colptr) - 1
     for j in range(ndof):
         start, stop = colptr[j], colptr[j + 1]
         diag0 = vals[start]
         for t in range(start, stop):
             work[rowidx[t]] = vals[t]
-        work[j] += shift
         for t in range(rowptr[j], rowptr[j + 1]):
             k, off = rowcol[t], rowoff[t]
-            ljk = vals[off]
+            ljk = vals[off] * signs[k]
             if ljk == 0.0:
                 continue
             for s in range(off, colptr[k + 1]):
                 work[rowidx[s]] -= vals[s] * ljk
         d = work[j]
-        scale = drop_tol * (abs(diag0) + shift) + 1e-300
-        if d < -scale:
+        scale = drop_tol * abs(diag0) + 1e-300
+        if d < -scale and not allow_indefinite:
             for t in range(start, stop):
                 work[rowidx[t]] = 0.0
             return False
-        if d <= scale:
-            dropped[j] = True
+        if abs(d) <= scale:
+            signs[j] = 0.0
             for t in range(start, stop):
                 vals[t] = 0.0
                 work[rowidx[t]] = 0.0
             continue
-        dropped[j] = False
-        s = math.sqrt(d)
-        vals[start] = s
+        signs[j] = 1.0 if d > 0.0 else -1.0
+        root = math.sqrt(abs(d))
+        vals[start] = root
         work[j] = 0.0
         for t in range(start + 1, stop):
-            vals[t] = work[rowidx[t]] / s
+            vals[t] = work[rowidx[t]] / (root * signs[j])
             work[rowidx[t]] = 0.0
     return True
 
 
 @njit(cache=True)
-def _solve(colptr, rowidx, vals, dropped, b):
-    """b ← (L Lᵀ)⁺ b with dropped columns giving zero components."""
+def _solve(colptr, rowidx, vals, signs, b):
+    """b ← (L̃ S L̃ᵀ)⁺ b, dropped pivots giving zero components (minimum-norm along them)."""
     ndof = len(colptr) - 1
     for j in range(ndof):
-        if dropped[j]:
+        if signs[j] == 0.0:
             b[j] = 0.0
             continue
         b[j] /= vals[colptr[j]]
         for t in range(colptr[j] + 1, colptr[j + 1]):
             b[rowidx[t]] -= vals[t] * b[j]
+    for j in range(ndof):
+        b[j] *= signs[j]
     for j in range(ndof - 1, -1, -1):
-        if dropped[j]:
+        if signs[j] == 0.0:
             b[j] = 0.0
             continue
         s = b[j]
@@ -161,128 +166,114 @@ def _solve(colptr, rowidx, vals, dropped, b):
 
 
 @njit(cache=True)
-def _energy_change_and_model(pos, trial, fibers, L, EfAf, B, node_dof, g, step):
-    """(ΔU summed fiber by fiber, quadratic-model prediction g·Δ + ½ Δᵀ K Δ)."""
+def _energy_change(pos, step, node_dof, fibers, L, EfAf, B):
+    """U(x + step) − U(x) summed fiber by fiber as ∫ T dl (3-point Gauss), so two large
+    totals never cancel, with each Δl taken from the step itself,
+    Δl = Δd·(2d + Δd)/(l₀ + l₁), not as l₁ − l₀; also Σ |ΔU_f| for a round-off check."""
     dU = 0.0
-    quad = 0.0
-    n = np.empty(3)
-    delta = np.empty(3)
+    size = 0.0
+    dd = np.empty(3)
     for f in range(fibers.shape[0]):
         p, q = fibers[f, 0], fibers[f, 1]
-        l0, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
-        l1 = 0.0
+        dp, dq = node_dof[p], node_dof[q]
+        l0sq = 0.0
+        num = 0.0
         for i in range(3):
-            l1 += (trial[q, i] - trial[p, i]) ** 2
-        l1 = math.sqrt(l1)
+            d = pos[q, i] - pos[p, i]
+            dd[i] = (step[dq + i] if dq >= 0 else 0.0) - (step[dp + i] if dp >= 0 else 0.0)
+            l0sq += d * d
+            num += dd[i] * (2.0 * d + dd[i])
+        l0 = math.sqrt(l0sq)
+        l1 = math.sqrt(max(l0sq + num, 0.0))
+        dl = num / (l0 + l1)
         acc = 0.0
         for s in range(3):
-            acc += _GAUSS_W[s] * _fiber_force(l0 + _GAUSS_S[s] * (l1 - l0), L[f], EfAf, B)
-        dU += (l1 - l0) * acc
-        dp, dq = node_dof[p], node_dof[q]
-        if dp < 0 and dq < 0:
-            continue
-        for i in range(3):
-            delta[i] = (step[dq + i] if dq >= 0 else 0.0) - (step[dp + i] if dp >= 0 else 0.0)
-        dn = delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2]
-        dd = delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2
-        quad += 0.5 * (k * dn * dn + T / l0 * (dd - dn * dn))
-    gd = 0.0
-    for i in range(len(g)):
-        gd += g[i] * step[i]
-    return dU, gd + quad
-
-
-@njit(cache=True)
-def _factor(A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, mu, work, dropped, drop_tol):
-    """Factor A + μ·(mean diagonal)·I, raising μ until it is positive semidefinite; returns μ (−1 on failure)."""
-    ndof = len(colptr) - 1
-    scale = 0.0
-    for j in range(ndof):
-        scale += abs(A[colptr[j]])
-    scale = scale / max(ndof, 1) + 1e-300
-    while True:
-        Lv[:] = A
-        if _cholesky(colptr, rowidx, rowptr, rowcol, rowoff, Lv, mu * scale, work, dropped, drop_tol):
-            return mu
-        mu = max(10.0 * mu, 1e-8)
-        if mu > 1e8:
-            return -1.0
+            acc += _GAUSS_W[s] * _fiber_force(l0 + _GAUSS_S[s] * dl, L[f], EfAf, B)
+        dU += dl * acc
+        size += abs(dl * acc)
+    return dU, size
 
 
 @njit(cache=True)
 def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, rowcol, rowoff,
                   EfAf, B, inv_a2, rtol, atol, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
     """Equilibrate one network at F (x_int in/out); fill τ = Jσ (kPa) and, if asked,
-    dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF."""
+    dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF.
+
+    Each step: exact Newton where the Hessian is positive semidefinite, else the
+    modified (compressed-fiber geometric stiffness dropped) one; pseudo-inverse
+    along zero modes; backtracking until the fiber-wise energy change meets Armijo."""
     ndof = len(colptr) - 1
     nnz = len(rowidx)
     pos = np.empty((X.shape[0], 3))
     trial = np.empty((X.shape[0], 3))
     g = np.empty(ndof)
     A = np.empty(nnz)
+    A_mod = np.empty(nnz)
     Lv = np.empty(nnz)
     work = np.zeros(ndof)
-    dropped = np.zeros(ndof, np.bool_)
+    signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
     drop_tol = 1e-11
     _positions(F, X, node_dof, x_int, pos)
-    mu = 0.0
     it = 0
     code = NOT_CONVERGED
     res = np.inf
     while True:
-        tmax = _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A)
+        tmax = _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod)
         res = 0.0
         for i in range(ndof):
             res = max(res, abs(g[i]))
         if not np.isfinite(res):
             code = NON_FINITE
             break
-        converged = res <= atol * EfAf + rtol * tmax
-        if converged and not (want_tangent or want_sensitivity):
-            code = CONVERGED
-            break
-        mu = _factor(A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, 0.0 if converged else mu,
-                     work, dropped, drop_tol)
-        if mu < 0.0:
-            break
-        if converged:
+        if res <= atol * EfAf + rtol * tmax:
             code = CONVERGED
             break
         if it >= max_it:
             break
-        accepted = False
-        while it < max_it:
+        Lv[:] = A
+        if not _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False):
+            Lv[:] = A_mod
+            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+        for i in range(ndof):
+            step[i] = -g[i]
+        _solve(colptr, rowidx, Lv, signs, step)
+        slope = 0.0
+        for i in range(ndof):
+            slope += g[i] * step[i]
+        if not slope < 0.0:  # no descent left along this factorisation: steepest descent
             for i in range(ndof):
-                step[i] = -g[i]
-            _solve(colptr, rowidx, Lv, dropped, step)
+                step[i] = -g[i] / (abs(A_mod[colptr[i]]) + 1e-300)
+            slope = 0.0
             for i in range(ndof):
-                x_try[i] = x_int[i] + step[i]
-            _positions(F, X, node_dof, x_try, trial)
-            dU, model = _energy_change_and_model(pos, trial, fibers, L, EfAf, B, node_dof, g, step)
-            it += 1
-            if model < 0.0 and np.isfinite(dU) and dU <= 0.1 * model:
-                x_int[:] = x_try
-                pos[:] = trial
-                if dU <= 0.75 * model:
-                    mu = 0.0 if mu < 1e-6 else 0.1 * mu
-                accepted = True
-                break
-            mu = _factor(A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, max(10.0 * mu, 1e-6),
-                         work, dropped, drop_tol)
-            if mu < 0.0:
-                break
-        if not accepted:
-            break
-    _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, dropped,
+                slope += g[i] * step[i]
+        t = 1.0
+        for _ in range(40):
+            for i in range(ndof):
+                x_try[i] = t * step[i]
+            dU, size = _energy_change(pos, x_try, node_dof, fibers, L, EfAf, B)
+            if np.isfinite(dU) and (dU <= 1e-4 * t * slope or (t == 1.0 and abs(dU) <= 1e-13 * size)):
+                break  # Armijo, or a full step whose energy change is below round-off
+            t *= 0.5
+        for i in range(ndof):
+            x_try[i] = x_int[i] + t * step[i]
+        _positions(F, X, node_dof, x_try, trial)
+        x_int[:] = x_try
+        pos[:] = trial
+        it += 1
+    if code == CONVERGED and (want_tangent or want_sensitivity):
+        Lv[:] = A  # the exact Hessian at the converged state: consistent tangent
+        _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+    _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, signs,
                         tau, dtau, sens, code == CONVERGED and want_tangent,
                         code == CONVERGED and want_sensitivity)
     return code, it, res
 
 
 @njit(cache=True)
-def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, dropped,
+def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, signs,
                         tau, dtau, sens, want_tangent, want_sensitivity):
     ndof = len(colptr) - 1
     n = np.empty(3)
@@ -321,7 +312,7 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, ro
     for c in range(9):
         for i in range(ndof):
             col[i] = Z[i, c]
-        _solve(colptr, rowidx, Lv, dropped, col)
+        _solve(colptr, rowidx, Lv, signs, col)
         for i in range(ndof):
             Z[i, c] = col[i]
     if want_sensitivity:
@@ -366,6 +357,19 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, ro
                         dtau[27 * i + 9 * j + c] += inv_a2 * pos[a, i] * s
 
 
+@njit(cache=True)
+def _affine_increment(x_int, X, node_dof, F, F_last):
+    for a in range(X.shape[0]):
+        d = node_dof[a]
+        if d >= 0:
+            for i in range(3):
+                for j in range(3):
+                    x_int[d + i] += (F[i, j] - F_last[i, j]) * X[a, j]
+
+
+_solve_slice = solve_network
+
+
 @njit(cache=True, parallel=True)
 def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map,
                    dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
@@ -383,26 +387,43 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
         sens = sens_state[9 * x_ptr[qp]:9 * x_ptr[qp + 1]].reshape(ndof, 9) if predictor else np.zeros((0, 9))
         Xk = X[n0:n1]
         dofs = node_dof[n0:n1]
-        if predictor:
-            dF = (F[qp] - F_last[qp]).ravel()
-            if has_sens[qp]:
-                for i in range(ndof):
-                    s = 0.0
-                    for c in range(9):
-                        s += sens[i, c] * dF[c]
-                    x_int[i] += s
-            else:  # affine increment ΔF·X until a sensitivity exists
-                for a in range(n1 - n0):
-                    d = dofs[a]
-                    if d >= 0:
-                        for i in range(3):
-                            for j in range(3):
-                                x_int[d + i] += (F[qp, i, j] - F_last[qp, i, j]) * Xk[a, j]
-        code, it, res = solve_network(
-            F[qp], Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
-            colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
-            rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
-            EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens, tau[qp], dtau[qp], want_tangent)
+        x_start = x_int.copy()
+        dF = (F[qp] - F_last[qp]).ravel()
+        used_sensitivity = False
+        if predictor and has_sens[qp]:
+            # first-order predictor along dx/dF, trusted only while it moves nodes by at
+            # most a few times the affine increment (near-floppy directions can blow up)
+            bound = 0.0
+            for c in range(9):
+                bound = max(bound, abs(dF[c]))
+            largest = 0.0
+            for i in range(ndof):
+                s = 0.0
+                for c in range(9):
+                    s += sens[i, c] * dF[c]
+                x_int[i] += s
+                largest = max(largest, abs(s))
+            used_sensitivity = largest <= 5.0 * bound + 1e-12
+            if not used_sensitivity:
+                x_int[:] = x_start
+        if not used_sensitivity:
+            _affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
+        code, it, res = _solve_slice(F[qp], Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
+                                     colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
+                                     rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
+                                     EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
+                                     tau[qp], dtau[qp], want_tangent)
+        if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
+            x_int[:] = x_start
+            _affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
+            code, it2, res = _solve_slice(F[qp], Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
+                                          colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
+                                          rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
+                                          EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
+                                          tau[qp], dtau[qp], want_tangent)
+            it += it2
+        if code != CONVERGED:  # keep the last converged positions, not a failed iterate
+            x_int[:] = x_start
         codes[qp], iterations[qp], residuals[qp] = code, it, res
         if code == CONVERGED:
             F_last[qp] = F[qp]

@@ -46,3 +46,21 @@ def volume_averaged_stress(deformed, nodal_force, boundary, J: float, rve_side: 
     Lengths are nondimensional (x̂ = x/a, forces in nN) so σ = Σ x̂ f / (J a³ / a)."""
     external = -nodal_force[boundary]
     return np.einsum("bi,bj->ij", deformed[boundary], external) / (J * rve_side**2)
+
+
+def fiber_force_statistics(reference, deformed, fibers, EfAf: float, B: float) -> dict:
+    """Fractions of fibers in tension/compression and force mean, SD, max, min (nN)."""
+    L = np.linalg.norm(reference[fibers[:, 1]] - reference[fibers[:, 0]], axis=1)
+    l = np.linalg.norm(deformed[fibers[:, 1]] - deformed[fibers[:, 0]], axis=1)
+    T = fiber_force(l / L, EfAf, B)
+    return {"tension_fraction": float(np.mean(T > 0)), "compression_fraction": float(np.mean(T < 0)),
+            "force_mean": float(T.mean()), "force_sd": float(T.std()),
+            "force_max": float(T.max()), "force_min": float(T.min())}
+
+
+def microstructure(reference, deformed, fibers, EfAf: float, B: float) -> dict:
+    """α, Δα against the unloaded network, 2D principal direction, fiber-force statistics."""
+    alpha0, _ = alignment_2d(reference, fibers)
+    alpha, direction = alignment_2d(deformed, fibers)
+    return {"alpha": alpha, "delta_alpha": alpha - alpha0, "direction": direction.tolist(),
+            **fiber_force_statistics(reference, deformed, fibers, EfAf, B)}

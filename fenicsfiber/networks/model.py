@@ -28,9 +28,9 @@ class NetworkConvergenceError(RuntimeError):
 
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
-    rtol: float = 1e-9  # × max |fiber force|
-    atol: float = 1e-12  # × Ef·Af
-    max_iterations: int = 60
+    rtol: float = 1e-8  # × max |fiber force|
+    atol: float = 1e-8  # × Ef·Af: the fiber force scale (floppy networks can sit near zero force)
+    max_iterations: int = 200
     predictor: bool = True  # warm start along dx/dF (affine ΔF·X before a sensitivity exists)
 
     def __post_init__(self):
@@ -165,3 +165,16 @@ def validate_deformation(F, points: int) -> np.ndarray:
     if np.any(J <= 0.0):
         raise ValueError(f"det F must be > 0, got min {J.min():.3e} at point {int(np.argmin(J))}")
     return F
+
+
+def deformed_positions(model: NetworkModel, point: int, F) -> np.ndarray:
+    """Current node positions (nondimensional) of the network at ``point`` under F."""
+    lib = model.library
+    k = model.network_of_point[point]
+    n0, n1 = lib.node_ptr[k], lib.node_ptr[k + 1]
+    X, dofs = lib.X[n0:n1], lib.node_dof[n0:n1]
+    x = model.x[model.x_ptr[point]:model.x_ptr[point + 1]]
+    pos = X @ np.asarray(F).T
+    interior = dofs >= 0
+    pos[interior] = x[dofs[interior][:, None] + np.arange(3)]
+    return pos

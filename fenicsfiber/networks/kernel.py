@@ -369,6 +369,9 @@ def _affine_increment(x_int, X, node_dof, F, F_last):
 
 _solve_slice = solve_network
 
+#: Sub-increments of the continuation fallback for a network that failed at F.
+SUBSTEPS = 4
+
 
 @njit(cache=True, parallel=True)
 def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map,
@@ -422,6 +425,25 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                                           EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
                                           tau[qp], dtau[qp], want_tangent)
             it += it2
+        if code != CONVERGED:  # continuation: F_last → F in sub-increments from the last state
+            x_int[:] = x_start
+            F_sub = np.empty((3, 3))
+            F_prev = F_last[qp].copy()
+            for sub in range(1, SUBSTEPS + 1):
+                for i in range(3):
+                    for j in range(3):
+                        F_sub[i, j] = F_last[qp, i, j] + sub / SUBSTEPS * (F[qp, i, j] - F_last[qp, i, j])
+                _affine_increment(x_int, Xk, dofs, F_sub, F_prev)
+                F_prev[:, :] = F_sub
+                code, it2, res = _solve_slice(
+                    F_sub, Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
+                    colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
+                    rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
+                    EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
+                    tau[qp], dtau[qp], want_tangent and sub == SUBSTEPS)
+                it += it2
+                if code != CONVERGED:
+                    break
         if code != CONVERGED:  # keep the last converged positions, not a failed iterate
             x_int[:] = x_start
         codes[qp], iterations[qp], residuals[qp] = code, it, res

@@ -1,0 +1,252 @@
+"""Network equilibrium, stress and tangent through the batched numba kernel."""
+
+import numpy as np
+import pytest
+
+from fenicsfiber.networks import FiberParameters, Network
+from fenicsfiber.networks.library import generate
+from fenicsfiber.networks.matrix import cauchy_tangent, first_piola, neo_hookean_kirchhoff
+from fenicsfiber.networks.measures import boundary_forces, microstructure, volume_averaged_stress
+from fenicsfiber.networks.model import (
+    CompiledLibrary,
+    NetworkConvergenceError,
+    NetworkModel,
+    SolverOptions,
+    deformed_positions,
+)
+
+B_OF = {"growth": 0.2, "delaunay": 3.0}
+TIGHT = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=400)
+
+
+def params(kind, **kw):
+    return FiberParameters(EfAf=kw.get("EfAf", 1.0), B=B_OF[kind], volume_fraction=0.01, fiber_radius=0.05)
+
+
+@pytest.fixture(scope="module", params=["growth", "delaunay"])
+def library(request):
+    networks, _ = generate(request.param, 3, seed=5)
+    return request.param, CompiledLibrary(networks)
+
+
+def ramp(model, F_final, steps=20, tangent=True, strict=True):
+    """Quasi-static path I → F_final, committing each step.  ``strict=False`` lets
+    growth networks that fail (a documented few per cent) drop out as NaN."""
+    n = model.points
+    for s in np.linspace(1.0 / steps, 1.0, steps):
+        F = np.tile(np.eye(3) + s * (F_final - np.eye(3)), (n, 1, 1))
+        out = model.evaluate(F, tangent=tangent, raise_on_failure=strict)
+        model.commit()
+    return F, out
+
+
+def shear(gamma):
+    F = np.eye(3)
+    F[0, 1] = gamma
+    return F
+
+
+def single_fiber_network():
+    nodes = np.array([[-0.5, -0.2, 0.1], [0.5, 0.3, -0.2]])
+    return Network(nodes, np.array([[0, 1]]), np.ones(2, bool))
+
+
+def test_single_fiber_stress_and_tangent():
+    net = single_fiber_network()
+    fibers = FiberParameters(EfAf=2.0, B=3.0, volume_fraction=0.01, fiber_radius=0.05)
+    model = NetworkModel(CompiledLibrary([net]), fibers, [0])
+    F = np.array([[1.1, 0.2, 0.0], [0.0, 0.95, 0.1], [0.0, 0.0, 1.02]])
+    tau, sigma, dtau, report = model.evaluate(F[None], tangent=True)
+    d = F @ (net.nodes[1] - net.nodes[0])
+    l, L = np.linalg.norm(d), np.linalg.norm(net.nodes[1] - net.nodes[0])
+    T = 2.0 / 3.0 * (np.exp(3.0 * 0.5 * ((l / L) ** 2 - 1)) - 1)
+    a2 = net.total_length * fibers.fiber_area / fibers.volume_fraction
+    expected = T / l * np.outer(d, d) / a2
+    assert np.allclose(tau[0], expected, rtol=1e-12, atol=1e-16)
+    assert np.allclose(sigma[0], expected / np.linalg.det(F), rtol=1e-12)
+    assert report.iterations[0] == 0  # no interior node: nothing to solve
+    h = 1e-6
+    for k in range(3):
+        for m in range(3):
+            Fp, Fm = F.copy(), F.copy()
+            Fp[k, m] += h
+            Fm[k, m] -= h
+            fd = (model.evaluate(Fp[None])[0][0] - model.evaluate(Fm[None])[0][0]) / (2 * h)
+            assert np.allclose(dtau[0, :, :, k, m], fd, rtol=1e-6, atol=1e-9 * np.abs(dtau).max())
+
+
+def test_identity_gives_zero_stress(library):
+    kind, lib = library
+    model = NetworkModel(lib, params(kind), np.arange(3))
+    tau, _, _, report = model.evaluate(np.tile(np.eye(3), (3, 1, 1)))
+    assert np.all(report.converged) and np.abs(tau).max() < 1e-12
+
+
+def test_boundary_only_network_matches_affine_sum():
+    rng = np.random.default_rng(0)
+    nodes = rng.uniform(-0.5, 0.5, (30, 3))
+    axis = rng.integers(0, 3, 30)
+    nodes[np.arange(30), axis] = rng.choice([-0.5, 0.5], 30)
+    net = Network(nodes, np.arange(30).reshape(-1, 2), np.ones(30, bool))
+    fibers = FiberParameters(EfAf=1.5, B=3.0, volume_fraction=0.02, fiber_radius=0.1)
+    F = np.array([[1.2, 0.1, 0.0], [0.05, 0.9, 0.0], [0.0, 0.1, 1.1]])
+    tau = NetworkModel(CompiledLibrary([net]), fibers, [0]).evaluate(F[None])[0][0]
+    x = nodes @ F.T
+    a = fibers.rve_side(net.total_length)
+    expected = volume_averaged_stress(x, boundary_forces(nodes, x, net.fibers, 1.5, 3.0), net.boundary, 1.0, a)
+    assert np.allclose(tau, expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("F_final", [shear(0.3), np.diag([1.25, 0.9, 0.95])], ids=["shear", "stretch"])
+def test_equilibrium_symmetry_and_tangent(library, F_final):
+    kind, lib = library
+    fibers = params(kind)
+    model = NetworkModel(lib, fibers, np.arange(3), TIGHT)
+    F, (tau, sigma, dtau, report) = ramp(model, F_final, strict=kind == "delaunay")
+    ok = report.converged
+    assert ok.sum() >= 2, report.failures
+    for point in np.nonzero(ok)[0]:  # interior forces vanish at the reported state
+        k = model.network_of_point[point]
+        net = lib.networks[k]
+        x = deformed_positions(model, point, F[point])
+        force = boundary_forces(net.nodes, x, net.fibers, fibers.EfAf, fibers.B)
+        assert np.abs(force[~net.boundary]).max() <= 1e-10
+        # and the kernel's stress is the boundary sum of those forces (independent numpy path)
+        expected = volume_averaged_stress(x, force, net.boundary, 1.0, fibers.rve_side(net.total_length))
+        assert np.allclose(tau[point], expected, rtol=1e-10, atol=1e-14)
+    sigma, tau, dtau, F = sigma[ok], tau[ok], dtau[ok], F[ok]
+    assert np.abs(sigma - np.swapaxes(sigma, 1, 2)).max() <= 1e-9 * np.abs(sigma).max()
+    model = NetworkModel(lib, fibers, np.arange(3)[ok], TIGHT)  # replay the converged ones
+    ramp(model, F_final, strict=False)
+    dsigma = cauchy_tangent(tau, dtau, F)
+    h = 1e-5
+    fd = np.zeros_like(dsigma)
+    for k in range(3):
+        for m in range(3):
+            pair = []
+            for sign in (1.0, -1.0):
+                Fp = F.copy()
+                Fp[:, k, m] += sign * h
+                pair.append(model.evaluate(Fp, raise_on_failure=False)[1])
+                model.rollback()
+            fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
+    good = np.all(np.isfinite(fd), axis=(1, 2, 3, 4))
+    assert good.sum() >= 2
+    assert np.abs(fd[good] - dsigma[good]).max() <= 1e-5 * np.abs(dsigma[good]).max()
+
+
+def test_objectivity(library):
+    kind, lib = library
+    rng = np.random.default_rng(7)
+    q, r = np.linalg.qr(rng.standard_normal((3, 3)))
+    R = q * np.sign(np.diag(r))
+    R = R if np.linalg.det(R) > 0 else -R
+    F_final = np.array([[1.15, 0.1, 0.0], [0.0, 0.95, 0.05], [0.0, 0.0, 1.0]])
+    one = NetworkModel(lib, params(kind), np.arange(3), TIGHT)
+    _, (_, sigma, _, _) = ramp(one, F_final, tangent=False)
+    two = NetworkModel(lib, params(kind), np.arange(3), TIGHT)
+    # the same path, rotated at every step
+    for s in np.linspace(0.1, 1.0, 10):
+        F = np.tile(R @ (np.eye(3) + s * (F_final - np.eye(3))), (3, 1, 1))
+        _, rotated, _, _ = two.evaluate(F)
+        two.commit()
+    scale = np.abs(sigma).max()
+    # growth networks are floppy: equilibria are not unique, so allow a path tolerance
+    tolerance = 1e-8 if kind == "delaunay" else 2e-2
+    assert np.abs(rotated - R @ sigma @ R.T).max() <= tolerance * scale
+
+
+def test_results_independent_of_batch_size_and_threads(library):
+    import numba
+
+    kind, lib = library
+    F_final = shear(0.2)
+    big = NetworkModel(lib, params(kind), np.array([0, 1, 2, 0, 1, 2]))
+    _, (tau_big, _, dtau_big, _) = ramp(big, F_final, strict=False)
+    small = NetworkModel(lib, params(kind), np.array([1]))
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        _, (tau_small, _, dtau_small, _) = ramp(small, F_final, strict=False)
+    finally:
+        numba.set_num_threads(threads)
+    for i in (1, 4):
+        assert np.array_equal(tau_big[i], tau_small[0], equal_nan=True)
+        assert np.array_equal(dtau_big[i], dtau_small[0], equal_nan=True)
+
+
+def test_commit_and_rollback(library):
+    kind, lib = library
+    model = NetworkModel(lib, params(kind), [0])
+    ramp(model, shear(0.1), steps=10, tangent=False)
+    saved = model.x.copy()
+    model.evaluate(shear(0.11)[None])
+    assert not np.array_equal(model.x, saved)
+    model.rollback()
+    assert np.array_equal(model.x, saved)
+
+
+def test_failed_network_is_reported_never_used(library):
+    kind, lib = library
+    model = NetworkModel(lib, params(kind), np.arange(3), SolverOptions(max_iterations=1, predictor=False))
+    F = np.tile(shear(0.3), (3, 1, 1))
+    with pytest.raises(NetworkConvergenceError, match="did not converge"):
+        model.evaluate(F)
+    tau, _, _, report = model.evaluate(F, raise_on_failure=False)
+    assert len(report.failures) > 0
+    assert np.all(np.isnan(tau[~report.converged]))
+
+
+def test_uniaxial_stretch_aligns_fibers():
+    networks, _ = generate("delaunay", 2, seed=3)
+    model = NetworkModel(CompiledLibrary(networks), params("delaunay"), [0, 1], TIGHT)
+    F, _ = ramp(model, np.diag([1 / 1.6**0.5, 1.6, 1 / 1.6**0.5]), tangent=False)
+    for point, net in enumerate(networks):
+        x = deformed_positions(model, point, F[point])
+        m = microstructure(net.nodes, x, net.fibers, 1.0, 3.0)
+        assert m["delta_alpha"] > 0.05 and abs(m["direction"][1]) > 0.9, m
+        assert m["tension_fraction"] + m["compression_fraction"] == pytest.approx(1.0, abs=0.01)
+        assert m["force_max"] > 0 > m["force_min"]
+
+
+@pytest.mark.parametrize("F, message", [
+    (np.full((1, 3, 3), np.nan), "finite"),
+    (np.diag([1.0, 1.0, -1.0])[None], "det F"),
+    (np.eye(3), "shape"),
+    (np.tile(np.eye(3), (2, 1, 1)), "shape"),
+])
+def test_bad_deformation_rejected(F, message):
+    model = NetworkModel(CompiledLibrary([single_fiber_network()]), params("delaunay"), [0])
+    with pytest.raises(ValueError, match=message):
+        model.evaluate(F)
+
+
+def test_bad_model_input():
+    lib = CompiledLibrary([single_fiber_network()])
+    with pytest.raises(ValueError, match="network_of_point"):
+        NetworkModel(lib, params("delaunay"), [1])
+    with pytest.raises(ValueError, match="tolerances"):
+        SolverOptions(rtol=0.0)
+
+
+def test_neo_hookean_and_piola_tangents():
+    rng = np.random.default_rng(2)
+    F = np.eye(3) + 0.2 * rng.standard_normal((2, 3, 3))
+    G, nu = 0.01, 0.49
+    tau, dtau = neo_hookean_kirchhoff(F, G, nu)
+    J = np.linalg.det(F)
+    lam = 2 * G * nu / (1 - 2 * nu)
+    sigma = G / J[:, None, None] * (F @ np.swapaxes(F, 1, 2) - np.eye(3)) + (lam * np.log(J) / J)[:, None, None] * np.eye(3)
+    assert np.allclose(tau / J[:, None, None], sigma, rtol=1e-12)
+    P, dP = first_piola(tau, dtau, F)
+    h = 1e-6
+    for k in range(3):
+        for m in range(3):
+            Fp, Fm = F.copy(), F.copy()
+            Fp[:, k, m] += h
+            Fm[:, k, m] -= h
+            fd_tau = (neo_hookean_kirchhoff(Fp, G, nu)[0] - neo_hookean_kirchhoff(Fm, G, nu)[0]) / (2 * h)
+            assert np.allclose(dtau[..., k, m], fd_tau, atol=1e-8)
+            fd_P = (first_piola(*neo_hookean_kirchhoff(Fp, G, nu), Fp)[0]
+                    - first_piola(*neo_hookean_kirchhoff(Fm, G, nu), Fm)[0]) / (2 * h)
+            assert np.allclose(dP[..., k, m], fd_P, atol=1e-8)

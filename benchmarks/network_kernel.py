@@ -4,6 +4,10 @@ threads, Newton-step distribution, and the same work done by a straightforward
 reference (a Python loop over networks, numpy assembly, scipy.sparse spsolve) with
 the same number of Newton iterations per network.  Prints a table, writes JSON.
 
+With the predictor on (the default), every converged solve already factorises the
+exact Hessian and computes dx/dF for the next prediction, so the tangent column is the
+extra cost of dτ/dF alone.
+
     .venv/bin/python benchmarks/network_kernel.py [--networks 24]
 """
 
@@ -121,7 +125,7 @@ def bench(kind, count, seed):
         "warm_solve_ms_per_network": solve_only / count * 1e3,
         "warm_solve_and_tangent_ms_per_network_1_thread": solve_tangent / count * 1e3,
         "warm_solve_and_tangent_ms_per_network_2_threads": rows[2][0] / count * 1e3,
-        "tangent_cost_in_iterations": tangent_only / count / max(per_iteration, 1e-12),
+        "tangent_extra_cost_in_iterations": tangent_only / count / max(per_iteration, 1e-12),
         "networks_per_second_1_thread": count / solve_tangent,
         "networks_per_second_2_threads": count / rows[2][0],
         "reference_ms_per_network": reference / count * 1e3,

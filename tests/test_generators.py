@@ -21,7 +21,9 @@ def test_statistics_match_paper(library):
     ours, paper = statistics(networks), PAPER_STATISTICS[kind]
     for key in ("fibers", "fiber_length", "connectivity"):
         mean, sd = paper[key]
-        assert abs(ours[key][0] - mean) <= max(sd, 1e-9 + 0.01 * mean), (key, ours[key], paper[key])
+        # growth connectivity is exactly 3 in the paper; collapsing fibers shorter than
+        # 0.02 (solver robustness) leaves ~4 % degree-4 crosslinks: within 2 %
+        assert abs(ours[key][0] - mean) <= max(sd, 0.02 * mean), (key, ours[key], paper[key])
     # Delaunay: a clipped Delaunay network of ~470 fibers is ~6 % short in total length
     # (mean fiber length ~0.355, not 0.38): within 2 SD; growth within 1 SD.
     mean, sd = paper["total_length"]
@@ -39,7 +41,8 @@ def test_networks_are_clean(library):
         on_face = np.any(np.isclose(np.abs(net.nodes), 0.5), axis=1)
         assert np.array_equal(on_face, net.boundary)
         if kind == "growth":
-            assert np.mean(degree[~net.boundary] == 3) > 0.97
+            assert np.mean(degree[~net.boundary] == 3) > 0.94
+            assert net.lengths[~np.any(net.boundary[net.fibers], axis=1)].min() >= 0.02 - 1e-12
 
 
 def test_generation_is_reproducible():

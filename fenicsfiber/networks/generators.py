@@ -22,7 +22,7 @@ from fenicsfiber.networks.network import BOUNDARY_TOLERANCE, Network
 #: Delaunay total length comes out ~6 % short of the paper's when the fiber count matches:
 #: a clipped Delaunay network of ~470 fibers has a mean fiber length of ~0.355, not 0.38.
 DELAUNAY_DEFAULTS = {"points": 73.0, "margin": 0.01, "spacing": 0.18}
-GROWTH_DEFAULTS = {"seeds": 190, "capture_radius": 0.0225, "step": 0.01}
+GROWTH_DEFAULTS = {"seeds": 190, "capture_radius": 0.0225, "step": 0.01, "min_fiber_length": 0.02}
 
 
 #: Nodes closer than this (nondimensional) are one node.
@@ -47,19 +47,32 @@ def _clip_segment(p, q):
     return (t0, t1) if t1 - t0 > 1e-9 else None
 
 
-def clean_network(nodes: np.ndarray, fibers: np.ndarray) -> Network:
+def clean_network(nodes: np.ndarray, fibers: np.ndarray, min_fiber_length: float = 0.0) -> Network:
     """Keep the clusters that touch the boundary, drop dangling interior nodes
     repeatedly, merge degree-2 interior nodes (the two fibers become one straight
-    fiber between the outer nodes), and renumber."""
+    fiber between the outer nodes), and renumber.  Fibers shorter than
+    ``min_fiber_length`` are first collapsed into one crosslink (onto the boundary
+    node if they touch one): such stiff short links between two T-junctions form
+    local mechanisms that stall the equilibrium solver."""
     from scipy.spatial import cKDTree
 
     nodes = np.asarray(nodes, float)
     fibers = np.asarray(fibers, np.int64)
     # coincident nodes (a tip that lands on another fiber's end) become one node
     same = np.arange(len(nodes))
-    for a, b in sorted(cKDTree(nodes).query_pairs(MERGE_DISTANCE)):
+    pairs = [(a, b, True) for a, b in sorted(cKDTree(nodes).query_pairs(MERGE_DISTANCE))]
+    if min_fiber_length > 0.0:
+        lengths = np.linalg.norm(nodes[fibers[:, 1]] - nodes[fibers[:, 0]], axis=1)
+        pairs += [(a, b, False) for a, b in fibers[lengths < min_fiber_length].tolist()]
+    on_face = _on_boundary(nodes)
+    for a, b, coincident in pairs:
         ra, rb = _root(same, a), _root(same, b)
-        same[max(ra, rb)] = min(ra, rb)
+        if ra == rb or (on_face[ra] and on_face[rb] and not coincident):
+            continue  # a short fiber between two boundary nodes stays
+        keep, drop = (ra, rb) if on_face[ra] or (not on_face[rb] and ra < rb) else (rb, ra)
+        if not on_face[keep]:
+            nodes[keep] = 0.5 * (nodes[keep] + nodes[drop])
+        same[drop] = keep
     fibers = np.array([[_root(same, a), _root(same, b)] for a, b in fibers], np.int64).reshape(-1, 2)
     boundary = _on_boundary(nodes)
     nodes[boundary] = np.clip(nodes[boundary], -0.5, 0.5)
@@ -187,7 +200,8 @@ def _exit_parameter(c, d, sign):
 
 def growth_network(rng: np.random.Generator, seeds: int = GROWTH_DEFAULTS["seeds"],
                    capture_radius: float = GROWTH_DEFAULTS["capture_radius"],
-                   step: float = GROWTH_DEFAULTS["step"]) -> Network:
+                   step: float = GROWTH_DEFAULTS["step"],
+                   min_fiber_length: float = GROWTH_DEFAULTS["min_fiber_length"]) -> Network:
     """Growth network: ``seeds`` nucleation points with random directions, both tips
     advancing ``step`` per round until they reach a face or come within
     ``capture_radius`` of another fiber (then a T-junction on that fiber)."""
@@ -234,4 +248,4 @@ def growth_network(rng: np.random.Generator, seeds: int = GROWTH_DEFAULTS["seeds
     for i in range(seeds):
         chain = sorted([(extent[i, 0], tip_node[i, 0]), (extent[i, 1], tip_node[i, 1])] + on_fiber[i])
         fibers.extend((a[1], b[1]) for a, b in zip(chain, chain[1:]))
-    return clean_network(np.array(nodes), np.array(fibers))
+    return clean_network(np.array(nodes), np.array(fibers), min_fiber_length)

@@ -369,6 +369,10 @@ def _affine_increment(x_int, X, node_dof, F, F_last):
 
 _solve_slice = solve_network
 
+#: The sensitivity predictor is trusted while it moves no node by more than this many
+#: times the largest component of ΔF.
+PREDICTOR_BOUND = 5.0
+
 #: Sub-increments of the continuation fallback for a network that failed at F.
 SUBSTEPS = 4
 
@@ -406,7 +410,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                     s += sens[i, c] * dF[c]
                 x_int[i] += s
                 largest = max(largest, abs(s))
-            used_sensitivity = largest <= 5.0 * bound + 1e-12
+            used_sensitivity = largest <= PREDICTOR_BOUND * bound + 1e-12
             if not used_sensitivity:
                 x_int[:] = x_start
         if not used_sensitivity:

@@ -216,6 +216,9 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     step = np.empty(ndof)
     x_try = np.empty(ndof)
     drop_tol = 1e-11
+    reusable = False
+    exact = False
+    t = 0.0
     _positions(F, X, node_dof, x_int, pos)
     it = 0
     code = NOT_CONVERGED
@@ -234,7 +237,8 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         if it >= max_it:
             break
         Lv[:] = A
-        if not _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False):
+        exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
+        if not exact:
             Lv[:] = A_mod
             _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
         for i in range(ndof):
@@ -263,8 +267,11 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         x_int[:] = x_try
         pos[:] = trial
         it += 1
-    if code == CONVERGED and (want_tangent or want_sensitivity):
-        Lv[:] = A  # the exact Hessian at the converged state: consistent tangent
+        reusable = exact and t == 1.0
+    if code == CONVERGED and (want_tangent or want_sensitivity) and not reusable:
+        # the exact Hessian at the converged state; after a full exact Newton step the
+        # factorisation of that step is reused instead (off by O(last step))
+        Lv[:] = A
         _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
     _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, colptr, rowidx, Lv, signs,
                         tau, dtau, sens, code == CONVERGED and want_tangent,

@@ -70,6 +70,20 @@ class HyperelasticProblem:
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
+        if hasattr(material, "forms"):  # stress supplied at quadrature points (networks)
+            residual, jacobian = material.forms(self.u, v, du)
+            self.residual_form, self.jacobian_form = fem.form(residual), fem.form(jacobian)
+            self.energy_full = self.energy_reduced = None
+            self._finish_setup(point_loads)
+            return
+        if hasattr(material, "first_piola"):  # a UFL stress without an energy
+            residual = ufl.inner(material.first_piola(self.F), ufl.grad(v)) * ufl.dx(
+                metadata={"quadrature_degree": FULL_DEGREE})
+            self.residual_form = fem.form(residual)
+            self.jacobian_form = fem.form(ufl.derivative(residual, self.u, du))
+            self.energy_full = self.energy_reduced = None
+            self._finish_setup(point_loads)
+            return
         W_full, W_reduced = material.energy_parts(self.F)
         dx_full = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": FULL_DEGREE})
         if params["volumetric_integration"] == "reduced":
@@ -88,7 +102,9 @@ class HyperelasticProblem:
         residual = ufl.derivative(potential, self.u, v)
         self.residual_form = fem.form(residual)
         self.jacobian_form = fem.form(ufl.derivative(residual, self.u, du))
+        self._finish_setup(point_loads)
 
+    def _finish_setup(self, point_loads):
         self._f_ext = fem_petsc.create_vector(self.V)
         with self._f_ext.localForm() as f:
             f.set(0.0)
@@ -121,6 +137,9 @@ class HyperelasticProblem:
         self._set_state(x)
         with b.localForm() as b_local:
             b_local.set(0.0)
+        if hasattr(self.material, "update") and not self.material.update():
+            b.set(np.nan)  # a network failed: SNES stops with DIVERGED_FNORM_NAN, the step is cut
+            return
         fem_petsc.assemble_vector(b, self.residual_form)
         fem_petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], alpha=-1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
@@ -138,6 +157,15 @@ class HyperelasticProblem:
         self.load_factor = float(load_factor)
         self._update_bcs(self.load_factor)
 
+    def commit(self) -> None:
+        """Accept the current state (microscale states of a quadrature-point material)."""
+        if hasattr(self.material, "commit"):
+            self.material.commit()
+
+    def rollback(self) -> None:
+        if hasattr(self.material, "rollback"):
+            self.material.rollback()
+
     def solve(self) -> tuple[bool, int, float]:
         """One Newton solve at the current load: (converged, iterations, final residual norm).
 
@@ -153,6 +181,8 @@ class HyperelasticProblem:
 
     def internal_force(self) -> PETSc.Vec:
         """Assembled internal nodal force ∫ P : ∇v dx at the current u (nN), no BCs applied."""
+        if hasattr(self.material, "update") and not self.material.update():
+            raise RuntimeError("the quadrature-point material failed at the current state")
         b = fem_petsc.create_vector(self.V)
         with b.localForm() as b_local:
             b_local.set(0.0)

@@ -34,6 +34,8 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None) ->
         converged, iterations, residual = problem.solve()
         if not converged:
             problem.u.x.array[:] = saved
+            if hasattr(problem, "rollback"):
+                problem.rollback()
             problem.set_load(load)
             cuts += 1
             if cuts > max_cutbacks:
@@ -46,6 +48,8 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None) ->
             increment *= 0.5
             continue
         load, saved = trial, problem.u.x.array.copy()
+        if hasattr(problem, "commit"):
+            problem.commit()
         result = LoadStepResult(load, iterations, residual, cuts)
         history.append(result)
         if on_step is not None:

@@ -1,0 +1,103 @@
+"""Fiber networks at the quadrature points of a DOLFINx problem (kPa, µm).
+
+The macro deformation gradient F = I + ∇u is evaluated at the 2×2×2 Gauss points of
+each owned hexahedron with one compiled ``fem.Expression``; the network kernel turns
+it into the first Piola–Kirchhoff stress P = τ F⁻ᵀ and dP/dF (static condensation),
+plus the neo-Hookean matrix term, written into quadrature-space functions that the
+residual ∫ P : ∇v dx and Jacobian ∫ (dP/dF : ∇δu) : ∇v dx use.  ``update()`` runs
+once per Newton iterate, inside the SNES residual callback.
+
+Macro balance solved: div σ = 0 with σ the volume-averaged network stress plus the
+matrix term; the boundary correction term of volume averaging is neglected, as is
+usual with affine RVE boundaries (MODEL.md §3).
+"""
+
+from __future__ import annotations
+
+import basix
+import basix.ufl
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+
+
+def network_assignment(original_cells: np.ndarray, points: int, library_size: int, seed: int = 0) -> np.ndarray:
+    """Library index of the network at each (cell, point), from the cell's original
+    (input) index and the point index only, so it does not depend on the partition."""
+    cell = np.asarray(original_cells, np.uint64)[:, None]
+    point = np.arange(points, dtype=np.uint64)[None, :]
+    key = (cell * np.uint64(points) + point) ^ np.uint64(seed * 0x9E3779B97F4A7C15 % 2**64)
+    # splitmix64 finaliser: a well-mixed, deterministic hash
+    with np.errstate(over="ignore"):
+        key = (key ^ (key >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        key = (key ^ (key >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        key = key ^ (key >> np.uint64(31))
+    return (key % np.uint64(library_size)).astype(np.int64).ravel()
+
+
+class NetworkStress:
+    """Stress supplier for HyperelasticProblem: one network per Gauss point.
+
+    ``matrix`` is a NeoHookean (kPa) added at the macro scale, or None."""
+
+    def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0):
+        from fenicsfiber.networks.model import NetworkModel
+
+        self.domain = domain
+        self.points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+        npts = len(self.points)
+        self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+        original = np.asarray(domain.topology.original_cell_index)[self.cells]
+        ids = network_assignment(original, npts, len(library.networks), seed)
+        self.model = NetworkModel(library, fibers, ids, options)
+        self.matrix = matrix
+        cell = domain.basix_cell()
+        self._P = fem.Function(fem.functionspace(
+            domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3), degree=FULL_DEGREE)))
+        self._dP = fem.Function(fem.functionspace(
+            domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3, 3, 3), degree=FULL_DEGREE)))
+        self._slots = self._P.function_space.dofmap.list[self.cells].ravel()
+        self.failures = []
+        self.last_report = None
+
+    # --- forms ---------------------------------------------------------------
+    def forms(self, u, v, du):
+        self._F = fem.Expression(ufl.Identity(3) + ufl.grad(u), self.points)
+        dx = ufl.Measure("dx", domain=self.domain, metadata={"quadrature_degree": FULL_DEGREE})
+        i, j, k, l = ufl.indices(4)
+        residual = ufl.inner(self._P, ufl.grad(v)) * dx
+        tangent = ufl.as_tensor(self._dP[i, j, k, l] * ufl.grad(du)[k, l], (i, j))
+        return residual, ufl.inner(tangent, ufl.grad(v)) * dx
+
+    def deformation_gradient(self) -> np.ndarray:
+        return self._F.eval(self.domain, self.cells).reshape(-1, 3, 3)
+
+    def update(self) -> bool:
+        """Recompute P and dP/dF at the current u; False (on every rank) if any network failed."""
+        from fenicsfiber.networks.matrix import first_piola, neo_hookean_kirchhoff
+
+        F = self.deformation_gradient()
+        ok = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
+        if ok:
+            tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
+            self.last_report = report
+            self.failures = report.failures
+            ok = not self.failures
+        if self.domain.comm.allreduce(int(not ok), op=MPI.SUM):
+            return False
+        if self.matrix is not None:
+            tau_m, dtau_m = neo_hookean_kirchhoff(F, self.matrix.G, self.matrix.nu)
+            tau, dtau = tau + tau_m, dtau + dtau_m
+        P, dP = first_piola(tau, dtau, F)
+        self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
+        self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
+        return True
+
+    def commit(self) -> None:
+        self.model.commit()
+
+    def rollback(self) -> None:
+        self.model.rollback()

@@ -1,0 +1,155 @@
+"""Networks at quadrature points against a pure-UFL twin of the same constitutive law."""
+
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem, mesh as dmesh
+from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+
+from fenicsfiber.coupling import NetworkStress, network_assignment
+from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.materials import NeoHookean
+from fenicsfiber.mesh import GelGeometry, build_gel_mesh
+from fenicsfiber.networks import FiberParameters, Network
+from fenicsfiber.networks.library import generate
+from fenicsfiber.networks.model import CompiledLibrary, SolverOptions
+from fenicsfiber.problem import HyperelasticProblem, solve_load_path
+from fenicsfiber.problem.loads import gel_traction
+
+FIBERS = FiberParameters(EfAf=1.0, B=3.0, volume_fraction=0.01, fiber_radius=0.05)
+MATRIX = NeoHookean(G=0.010, nu=0.49)
+
+
+def boundary_only_network():
+    """Six fibers joining points on the cube faces: the stress has a closed form."""
+    rng = np.random.default_rng(11)
+    nodes = rng.uniform(-0.5, 0.5, (12, 3))
+    axis = np.arange(12) % 3
+    nodes[np.arange(12), axis] = np.where(np.arange(12) % 2, 0.5, -0.5)
+    return Network(nodes, np.arange(12).reshape(-1, 2), np.ones(12, bool))
+
+
+class UFLTwin:
+    """P = τ F⁻ᵀ with τ = (1/a²) Σ_f (T_f / l_f) (F D_f) ⊗ (F D_f), plus the neo-Hookean matrix."""
+
+    def __init__(self, network, fibers, matrix):
+        self.network, self.fibers, self.matrix = network, fibers, matrix
+
+    def first_piola(self, F):
+        net, p = self.network, self.fibers
+        inv_a2 = 1.0 / p.rve_side(net.total_length) ** 2
+        tau = 0 * ufl.Identity(3)
+        for (a, b), L in zip(net.fibers, net.lengths):
+            d = F * ufl.as_vector(net.nodes[b] - net.nodes[a])
+            l = ufl.sqrt(ufl.dot(d, d))
+            T = p.EfAf / p.B * (ufl.exp(0.5 * p.B * ((l / L) ** 2 - 1)) - 1)
+            tau = tau + inv_a2 * T / l * ufl.outer(d, d)
+        J = ufl.det(F)
+        G, nu = self.matrix.G, self.matrix.nu
+        lam = 2 * G * nu / (1 - 2 * nu)
+        tau = tau + G * (F * F.T - ufl.Identity(3)) + lam * ufl.ln(J) * ufl.Identity(3)
+        return tau * ufl.inv(F).T
+
+
+def box():
+    return dmesh.create_box(MPI.COMM_WORLD, [[0, 0, 0], [2.0, 1.0, 1.0]], [4, 2, 2], dmesh.CellType.hexahedron)
+
+
+def clamped_left_pulled_right(domain):
+    def dirichlet(V):
+        g = fem.Function(V)
+        left = fem.locate_dofs_geometrical(V, lambda X: np.isclose(X[0], 0.0))
+        right = fem.locate_dofs_geometrical(V, lambda X: np.isclose(X[0], 2.0))
+
+        def update(load):
+            g.interpolate(lambda X: np.vstack([0.3 * load * X[0] / 2.0, 0.1 * load * X[1] * X[0] / 2.0, 0 * X[0]]))
+
+        return [fem.dirichletbc(g, left), fem.dirichletbc(g, right)], update
+
+    return dirichlet
+
+
+def pair(domain, dirichlet=None):
+    net = boundary_only_network()
+    dirichlet = dirichlet or (lambda V: ([], lambda load: None))
+    coupled = HyperelasticProblem(domain, NetworkStress(domain, CompiledLibrary([net]), FIBERS, MATRIX), dirichlet)
+    twin = HyperelasticProblem(domain, UFLTwin(net, FIBERS, MATRIX), dirichlet)
+    return coupled, twin
+
+
+def test_residual_and_jacobian_match_ufl_twin():
+    coupled, twin = pair(box())
+    for p in (coupled, twin):
+        p.u.interpolate(lambda X: np.vstack([0.1 * np.sin(X[1]) * X[0], 0.05 * X[2] * X[0], -0.03 * X[1] ** 2]))
+    r1, r2 = coupled.internal_force(), twin.internal_force()
+    r1.axpy(-1.0, r2)
+    assert r1.norm() <= 1e-12 * r2.norm()
+    mats = []
+    for p in (coupled, twin):
+        A = fem_petsc.assemble_matrix(p.jacobian_form)
+        A.assemble()
+        mats.append(A)
+    mats[0].axpy(-1.0, mats[1])
+    assert mats[0].norm() <= 1e-11 * mats[1].norm()
+
+
+def test_solution_matches_ufl_twin_with_quadratic_convergence():
+    domain = box()
+    coupled, twin = pair(domain, clamped_left_pulled_right(domain))
+    residuals = []
+    coupled._snes.setMonitor(lambda snes, it, norm: residuals.append(norm))
+    for p in (coupled, twin):
+        solve_load_path(p, steps=2)
+    assert np.abs(coupled.u.x.array - twin.u.x.array).max() <= 1e-10 * np.abs(twin.u.x.array).max()
+    last = np.array(residuals[-4:])  # the final load step's Newton residuals
+    assert last[-1] < 1e-10 * last[0] or last[-1] < 1e-13
+    nonzero = last[last > 1e-13]
+    if len(nonzero) >= 3:
+        assert nonzero[-1] / nonzero[-2] ** 2 < 1e2 * max(1.0, nonzero[-2] / nonzero[-3] ** 2)
+
+
+def test_assignment_is_partition_independent():
+    ids = network_assignment(np.array([5, 0, 17]), 8, 7, seed=3)
+    again = network_assignment(np.array([17, 5]), 8, 7, seed=3)
+    assert np.array_equal(ids[16:24], again[:8]) and np.array_equal(ids[:8], again[8:])
+    assert ids.min() >= 0 and ids.max() < 7 and len(np.unique(ids)) > 3
+    assert not np.array_equal(ids, network_assignment(np.array([5, 0, 17]), 8, 7, seed=4))
+
+
+def small_gel(comm):
+    return build_gel_mesh(GelGeometry(thickness=4.0, length=20.0, refined_length=16.0, fa_start=6.0,
+                                      fa_end=10.0, fine_size=2.0, coarse_size=4.0, refined_depth=2.0), comm)
+
+
+def delaunay_library():
+    networks, _ = generate("delaunay", 4, seed=9)
+    return CompiledLibrary(networks)
+
+
+def fa_displacement(comm, library, options=None, steps=2, force=1.0):
+    gel = small_gel(comm)
+    dirichlet, loads = gel_traction(gel, force)
+    material = NetworkStress(gel.mesh, library, FIBERS, MATRIX, options)
+    problem = HyperelasticProblem(gel.mesh, material, dirichlet, loads)
+    solve_load_path(problem, steps=steps, max_cutbacks=2)
+    V = problem.V
+    blocks = fem.locate_dofs_geometrical(V, gel.top_fa_marker())
+    blocks = blocks[blocks < V.dofmap.index_map.size_local]
+    u = np.linalg.norm(problem.u.x.array.reshape(-1, 3)[blocks], axis=1)
+    return comm.allreduce(u.sum(), op=MPI.SUM) / comm.allreduce(len(u), op=MPI.SUM), problem
+
+
+def test_network_traction_same_on_one_and_two_ranks():
+    library = delaunay_library()
+    here, _ = fa_displacement(MPI.COMM_WORLD, library)
+    serial, _ = fa_displacement(MPI.COMM_SELF, library)
+    assert here > 0
+    assert abs(here - serial) <= 1e-8 * serial
+
+
+def test_network_failure_cuts_back_then_stops_with_last_state():
+    library = delaunay_library()
+    with pytest.raises(ConvergenceError) as err:
+        fa_displacement(MPI.COMM_WORLD, library, SolverOptions(max_iterations=1, predictor=False))
+    assert err.value.last_converged_load == 0.0

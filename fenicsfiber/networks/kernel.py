@@ -374,14 +374,28 @@ def _affine_increment(x_int, X, node_dof, F, F_last):
                     x_int[d + i] += (F[i, j] - F_last[i, j]) * X[a, j]
 
 
-_solve_slice = solve_network
-
 #: The sensitivity predictor is trusted while it moves no node by more than this many
 #: times the largest component of ΔF.
 PREDICTOR_BOUND = 5.0
 
 #: Sub-increments of the continuation fallback for a network that failed at F.
 SUBSTEPS = 4
+
+
+@njit(cache=True)
+def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol,
+                     max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
+    """solve_network on library network k, sliced out of the concatenated arrays."""
+    n0, n1 = node_ptr[k], node_ptr[k + 1]
+    f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
+    d0, d1 = dof_ptr[k], dof_ptr[k + 1]
+    z0, z1 = nnz_ptr[k], nnz_ptr[k + 1]
+    e0, e1 = rent_ptr[k], rent_ptr[k + 1]
+    return solve_network(Fq, X[n0:n1], node_dof[n0:n1], fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
+                         colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
+                         rowcol[e0:e1], rowoff[e0:e1], EfAf, B, inv_a2[k], rtol, atol, max_it,
+                         x_int, want_sensitivity, sens, tau, dtau, want_tangent)
 
 
 @njit(cache=True, parallel=True)
@@ -393,10 +407,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
     for qp in prange(F.shape[0]):
         k = network_of_point[qp]
         n0, n1 = node_ptr[k], node_ptr[k + 1]
-        f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
-        d0, d1 = dof_ptr[k], dof_ptr[k + 1]
-        z0, z1 = nnz_ptr[k], nnz_ptr[k + 1]
-        ndof = d1 - d0
+        ndof = dof_ptr[k + 1] - dof_ptr[k]
         x_int = x_state[x_ptr[qp]:x_ptr[qp + 1]]
         sens = sens_state[9 * x_ptr[qp]:9 * x_ptr[qp + 1]].reshape(ndof, 9) if predictor else np.zeros((0, 9))
         Xk = X[n0:n1]
@@ -422,19 +433,15 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                 x_int[:] = x_start
         if not used_sensitivity:
             _affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-        code, it, res = _solve_slice(F[qp], Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
-                                     colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
-                                     rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
-                                     EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
-                                     tau[qp], dtau[qp], want_tangent)
+        code, it, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, max_it, x_int, predictor, sens,
+                                             tau[qp], dtau[qp], want_tangent)
         if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
             x_int[:] = x_start
             _affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-            code, it2, res = _solve_slice(F[qp], Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
-                                          colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
-                                          rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
-                                          EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
-                                          tau[qp], dtau[qp], want_tangent)
+            code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, max_it, x_int, predictor, sens,
+                                             tau[qp], dtau[qp], want_tangent)
             it += it2
         if code != CONVERGED:  # continuation: F_last → F in sub-increments from the last state
             x_int[:] = x_start
@@ -446,12 +453,9 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                         F_sub[i, j] = F_last[qp, i, j] + sub / SUBSTEPS * (F[qp, i, j] - F_last[qp, i, j])
                 _affine_increment(x_int, Xk, dofs, F_sub, F_prev)
                 F_prev[:, :] = F_sub
-                code, it2, res = _solve_slice(
-                    F_sub, Xk, dofs, fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
-                    colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
-                    rowcol[rent_ptr[k]:rent_ptr[k + 1]], rowoff[rent_ptr[k]:rent_ptr[k + 1]],
-                    EfAf, B, inv_a2[k], rtol, atol, max_it, x_int, predictor, sens,
-                    tau[qp], dtau[qp], want_tangent and sub == SUBSTEPS)
+                code, it2, res = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, max_it, x_int, predictor, sens,
+                                             tau[qp], dtau[qp], want_tangent and sub == SUBSTEPS)
                 it += it2
                 if code != CONVERGED:
                     break

@@ -1,19 +1,23 @@
 """numba kernels: equilibrium of one network for a given F, and its stress and tangent.
 
 Per network the unknowns are the interior node positions (nondimensional).  The
-energy U = Σ_f ∫ T dl is minimised by Newton's method on the exact Hessian with
-three safeguards for floppy (ball-joint, connectivity-3) networks:
+energy U = Σ_f ∫ T dl is minimised by Newton's method with safeguards for floppy
+(ball-joint, connectivity-3) networks:
 
-- zero pivots of the semidefinite Cholesky factor are dropped, so steps have no
-  component along exact zero-energy modes, where the equilibrium is not unique;
-- an indefinite Hessian (compressed fibers) is shifted, Levenberg–Marquardt style;
-- a step is accepted on the energy change, summed fiber by fiber with Gauss
-  quadrature of ∫ T dl (the difference U_new − U_old cancels near convergence),
-  against the quadratic model's prediction.
+- the exact Hessian where it is positive semidefinite (quadratic convergence near a
+  stable equilibrium); where it is not (compressed fibers), the Hessian without the
+  compressed fibers' negative geometric stiffness, which is positive semidefinite;
+- zero pivots of the LDLᵀ factor are dropped, so steps have no component along exact
+  zero-energy modes, where the equilibrium is not unique;
+- an Armijo backtracking line search on the energy change, summed fiber by fiber as
+  ∫ T dl with each Δl computed from the step itself (U_new − U_old cancels near
+  convergence, and so does l₁ − l₀).
 
 Convergence: max |interior force| ≤ atol·EfAf + rtol·max |fiber force|.
-The tangent comes from static condensation with the converged factorisation; the
-interior sensitivity dx/dF it yields is also the predictor for the next F.
+The tangent comes from static condensation, reusing the last Newton factorisation
+when that was a full exact step; the interior sensitivity dx/dF is also the
+predictor for the next F.  Tried and measured worse here: Levenberg–Marquardt
+shifts, |D| (saddle-free) steps, minimal-shift steps (see the closing notes).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ import math
 
 import numpy as np
 from numba import njit, prange
+
+from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve
 
 _GAUSS_S = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 _GAUSS_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
@@ -100,69 +106,6 @@ def _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
                         vals[at] += sign * ((k - geo) * nn + geo * eye)
                         vals_mod[at] += sign * ((k - geo_mod) * nn + geo_mod * eye)
     return tmax
-
-
-@njit(cache=True)
-def _factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite):
-    """In place, A = L̃ S L̃ᵀ (lower CSC, diagonal first, left-looking), S = diag(signs) with
-    ±1 pivots and 0 for dropped (zero, ≤ drop_tol·|A_jj|) ones.  Returns False at a
-    negative pivot unless ``allow_indefinite``."""
-    ndof = len(colptr) - 1
-    for j in range(ndof):
-        start, stop = colptr[j], colptr[j + 1]
-        diag0 = vals[start]
-        for t in range(start, stop):
-            work[rowidx[t]] = vals[t]
-        for t in range(rowptr[j], rowptr[j + 1]):
-            k, off = rowcol[t], rowoff[t]
-            ljk = vals[off] * signs[k]
-            if ljk == 0.0:
-                continue
-            for s in range(off, colptr[k + 1]):
-                work[rowidx[s]] -= vals[s] * ljk
-        d = work[j]
-        scale = drop_tol * abs(diag0) + 1e-300
-        if d < -scale and not allow_indefinite:
-            for t in range(start, stop):
-                work[rowidx[t]] = 0.0
-            return False
-        if abs(d) <= scale:
-            signs[j] = 0.0
-            for t in range(start, stop):
-                vals[t] = 0.0
-                work[rowidx[t]] = 0.0
-            continue
-        signs[j] = 1.0 if d > 0.0 else -1.0
-        root = math.sqrt(abs(d))
-        vals[start] = root
-        work[j] = 0.0
-        for t in range(start + 1, stop):
-            vals[t] = work[rowidx[t]] / (root * signs[j])
-            work[rowidx[t]] = 0.0
-    return True
-
-
-@njit(cache=True)
-def _solve(colptr, rowidx, vals, signs, b):
-    """b ← (L̃ S L̃ᵀ)⁺ b, dropped pivots giving zero components (minimum-norm along them)."""
-    ndof = len(colptr) - 1
-    for j in range(ndof):
-        if signs[j] == 0.0:
-            b[j] = 0.0
-            continue
-        b[j] /= vals[colptr[j]]
-        for t in range(colptr[j] + 1, colptr[j + 1]):
-            b[rowidx[t]] -= vals[t] * b[j]
-    for j in range(ndof):
-        b[j] *= signs[j]
-    for j in range(ndof - 1, -1, -1):
-        if signs[j] == 0.0:
-            b[j] = 0.0
-            continue
-        s = b[j]
-        for t in range(colptr[j] + 1, colptr[j + 1]):
-            s -= vals[t] * b[rowidx[t]]
-        b[j] = s / vals[colptr[j]]
 
 
 @njit(cache=True)

@@ -3,7 +3,6 @@ import pytest
 import ufl
 from dolfinx import fem, mesh as dmesh
 from dolfinx.fem import petsc as fem_petsc
-from mpi4py import MPI
 
 from conftest import affine
 from fenicsfiber.errors import ConvergenceError

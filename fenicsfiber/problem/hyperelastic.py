@@ -97,7 +97,6 @@ class HyperelasticProblem:
         else:
             dx_reduced = dx_full
         self.energy_full, self.energy_reduced = W_full, W_reduced
-        self.measures = (dx_full, dx_reduced)
         potential = W_full * dx_full + W_reduced * dx_reduced
         residual = ufl.derivative(potential, self.u, v)
         self.residual_form = fem.form(residual)

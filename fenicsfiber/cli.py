@@ -33,6 +33,10 @@ def main(argv=None) -> int:
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         if name == "sweep":
             p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
+    fit = sub.add_parser("fit", help="fit Ef·Af of a fiber-model shear scene to the shear target")
+    fit.add_argument("scene")
+    fit.add_argument("--draws", type=int, default=3, help="network library draws (seeds) to average")
+    fit.add_argument("--set", action="append", metavar="KEY=VALUE")
     networks = sub.add_parser("networks", help="fiber-network libraries").add_subparsers(dest="action", required=True)
     gen = networks.add_parser("generate", help="generate a seeded network library (npz)")
     gen.add_argument("--type", required=True, choices=["growth", "delaunay"])
@@ -51,7 +55,11 @@ def main(argv=None) -> int:
 
     try:
         scene = load_scene(args.scene, _overrides(args.set))
-        if args.command == "run":
+        if args.command == "fit":
+            from fenicsfiber.scenes.fit import fit_fiber_stiffness
+
+            fit_fiber_stiffness(scene, args.draws)
+        elif args.command == "run":
             from fenicsfiber.scenes.runner import run_scene
 
             result = run_scene(scene, progress=not args.quiet)

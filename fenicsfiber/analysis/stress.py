@@ -30,19 +30,23 @@ class StressSampler:
         self.problem = problem
         domain = problem.domain
         self.points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+        self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+        q1 = basix.create_element(basix.ElementFamily.P, basix.CellType.hexahedron, 1)
+        shape_at_gauss = q1.tabulate(0, self.points)[0, :, :, 0]  # (points, nodes)
+        self._extrapolate = np.linalg.inv(shape_at_gauss)
+        if hasattr(problem.material, "cauchy_gauss"):  # stresses supplied at the Gauss points
+            return
         centre = np.full((1, 3), 0.5)
         sigma_full, sigma_reduced = problem.cauchy_stress_parts()
         reduced_at = centre if problem.parameters["volumetric_integration"] == "reduced" else self.points
         self._full = fem.Expression(sigma_full, self.points)
         self._reduced = fem.Expression(sigma_reduced, reduced_at)
-        self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
-        q1 = basix.create_element(basix.ElementFamily.P, basix.CellType.hexahedron, 1)
-        shape_at_gauss = q1.tabulate(0, self.points)[0, :, :, 0]  # (points, nodes)
-        self._extrapolate = np.linalg.inv(shape_at_gauss)
 
     def gauss(self) -> np.ndarray:
         """σ at the Gauss points: array (owned cells, 8, 3, 3)."""
         n = len(self.cells)
+        if hasattr(self.problem.material, "cauchy_gauss"):
+            return self.problem.material.cauchy_gauss().reshape(n, -1, 3, 3)
         full = self._full.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
         reduced = self._reduced.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
         return full + reduced

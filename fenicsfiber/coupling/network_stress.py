@@ -91,10 +91,15 @@ class NetworkStress:
         if self.matrix is not None:
             tau_m, dtau_m = neo_hookean_kirchhoff(F, self.matrix.G, self.matrix.nu)
             tau, dtau = tau + tau_m, dtau + dtau_m
+        self._sigma = tau / np.linalg.det(F)[:, None, None]
         P, dP = first_piola(tau, dtau, F)
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
         self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
         return True
+
+    def cauchy_gauss(self) -> np.ndarray:
+        """Total Cauchy stress (kPa) at the Gauss points of the owned cells, from the last update."""
+        return self._sigma
 
     def commit(self) -> None:
         self.model.commit()

@@ -45,6 +45,15 @@ class Progress:
             self.bar.close()
 
 
+def build_material(scene, domain):
+    """The scene's constitutive model: a UFL continuum energy, or networks at the Gauss points."""
+    if scene.fibers is None:
+        return scene.material
+    from fenicsfiber.scenes.fiber_model import network_material
+
+    return network_material(scene, domain)
+
+
 def _rank0(comm, action, *args):
     if comm.rank == 0:
         action(*args)
@@ -61,7 +70,7 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     start = time.perf_counter()
     gel = build_gel_mesh(g, comm)
     dirichlet, point_loads = gel_traction(gel, scene.loading.total_force)
-    problem = HyperelasticProblem(gel.mesh, scene.material, dirichlet, point_loads, scene.solver)
+    problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh), dirichlet, point_loads, scene.solver)
     sampler = writer = None
     if outputs.stress:
         from fenicsfiber.analysis.stress import StressSampler
@@ -130,8 +139,8 @@ def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
 
     a, n = scene.geometry.size, scene.geometry.cells
     domain = dmesh.create_box(comm, [[0.0, 0.0, 0.0], [a, a, a]], [n, n, n], dmesh.CellType.hexahedron)
-    problem = HyperelasticProblem(domain, scene.material, simple_shear(domain, scene.loading.max_shear_strain),
-                                  None, scene.solver)
+    problem = HyperelasticProblem(domain, build_material(scene, domain),
+                                  simple_shear(domain, scene.loading.max_shear_strain), None, scene.solver)
     top = fem.locate_dofs_geometrical(problem.V, lambda X: np.isclose(X[1], a))
     top = top[top < problem.V.dofmap.index_map.size_local]
     curve = [(0.0, 0.0)]
@@ -161,7 +170,8 @@ def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
             from fenicsfiber.io.pictures import curve_picture
 
             target = np.array(SHEAR_TARGET).T
-            curve_picture({f"{scene.model} ({type(scene.material).__name__})": (gamma, tau)}, out / "shear_curve.png",
+            label = scene.model if scene.fibers is not None else f"{scene.model} ({type(scene.material).__name__})"
+            curve_picture({label: (gamma, tau)}, out / "shear_curve.png",
                           "shear strain γ", "shear stress τ (Pa)", "simple shear", {"fibrin target": target})
     return result
 

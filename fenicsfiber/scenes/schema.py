@@ -15,6 +15,7 @@ from fenicsfiber.errors import SceneError
 from fenicsfiber.materials.continuum import continuum_material
 from fenicsfiber.mesh.gel import GelGeometry
 from fenicsfiber.problem.hyperelastic import default_parameters
+from fenicsfiber.scenes.fiber_model import parse_fiber_sections
 from fenicsfiber.validation import (
     require_choice,
     require_int,
@@ -22,7 +23,7 @@ from fenicsfiber.validation import (
     require_positive,
 )
 
-MODELS = {"continuum"}
+MODELS = {"continuum", "growth", "delaunay"}
 LOADINGS = {"focal_adhesion", "simple_shear"}
 
 
@@ -91,6 +92,8 @@ class Scene:
     solver: dict
     outputs: Outputs
     sweep_thickness: tuple[float, ...] = ()
+    fibers: object = None  # FiberParameters for growth/delaunay models
+    network: object = None  # NetworkSpec for growth/delaunay models
 
     def with_thickness(self, thickness: float) -> "Scene":
         require_positive("sweep.thickness", thickness)
@@ -154,7 +157,8 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
             node = node.setdefault(key, {})
         node[leaf] = value
 
-    top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep"}
+    top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep",
+                   "fibers", "network"}
     unknown = set(raw) - top_allowed
     if unknown:
         raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
@@ -177,6 +181,9 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     if material_type is None:
         raise SceneError("missing field material.type")
     material = continuum_material(material_type, **material_raw)
+    fibers, network = parse_fiber_sections(model, raw)
+    if fibers is not None and material_type != "neo_hookean":
+        raise SceneError(f"material.type must be 'neo_hookean' (the matrix term) for model {model!r}")
 
     outputs = _build("output", Outputs, _table(raw, "output", required=False))
     sweep_raw = _table(raw, "sweep", required=False)
@@ -193,6 +200,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     return Scene(
         name=raw["name"], model=model, geometry=geometry, material=material, loading=loading,
         solver=_solver(_table(raw, "solver", required=False)), outputs=outputs, sweep_thickness=sweep,
+        fibers=fibers, network=network,
     )
 
 

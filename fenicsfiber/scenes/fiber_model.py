@@ -1,0 +1,103 @@
+"""Fiber-model scene sections and their network libraries (generated on demand, cached).
+
+A scene with ``model = "growth" | "delaunay"`` has ``[material]`` the neo-Hookean
+matrix term (type = "neo_hookean"), ``[fibers]`` Ef·Af (nN), B, volume_fraction and
+fiber_radius (µm), and optionally ``[network]`` (library count and seed, placement
+seed, ``[network.solver]`` tolerances, ``[network.generator]`` parameters).
+Libraries are cached under $FENICSFIBER_CACHE (default ~/.cache/fenicsfiber) by a
+hash of their type, count, seed and generator parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.validation import require_int
+
+FIBER_MODELS = {"growth", "delaunay"}
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkSpec:
+    count: int = 50
+    seed: int = 2016
+    placement_seed: int = 0
+    solver: dict = dataclasses.field(default_factory=dict)
+    generator: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        require_int("network.count", self.count)
+        require_int("network.seed", self.seed, minimum=0)
+        require_int("network.placement_seed", self.placement_seed, minimum=0)
+        if not isinstance(self.solver, dict) or not isinstance(self.generator, dict):
+            raise SceneError("network.solver and network.generator must be tables")
+
+
+def parse_fiber_sections(model: str, raw: dict):
+    """(FiberParameters, NetworkSpec) for a fiber model, (None, None) for the continuum
+    (which imports nothing of the network kernel)."""
+    if model not in FIBER_MODELS:
+        present = [k for k in ("fibers", "network") if k in raw]
+        if present:
+            raise SceneError(f"[{present[0]}] is only for model = 'growth' or 'delaunay'")
+        return None, None
+    from fenicsfiber.networks.fiber_law import FiberParameters
+    from fenicsfiber.networks.library import GENERATORS
+    from fenicsfiber.networks.model import SolverOptions
+    if not isinstance(raw.get("fibers"), dict):
+        raise SceneError(f"missing section [fibers] (EfAf, B, volume_fraction, fiber_radius) for model {model!r}")
+    fibers_raw = dict(raw["fibers"])
+    allowed = {f.name for f in dataclasses.fields(FiberParameters)}
+    if set(fibers_raw) - allowed or allowed - set(fibers_raw):
+        raise SceneError(f"fibers: needs exactly {sorted(allowed)}, got {sorted(fibers_raw)}")
+    fibers = FiberParameters(**fibers_raw)
+    network_raw = dict(raw.get("network", {}))
+    allowed = {f.name for f in dataclasses.fields(NetworkSpec)}
+    if set(network_raw) - allowed:
+        raise SceneError(f"network: unknown key(s) {sorted(set(network_raw) - allowed)}; allowed: {sorted(allowed)}")
+    spec = NetworkSpec(**network_raw)
+    try:
+        SolverOptions(**spec.solver)
+    except TypeError as err:
+        raise SceneError(f"network.solver: {err}") from None
+    except ValueError as err:
+        raise SceneError(str(err)) from None
+    unknown = set(spec.generator) - set(GENERATORS[model][1])
+    if unknown:
+        raise SceneError(f"network.generator: unknown key(s) {sorted(unknown)}; allowed: {sorted(GENERATORS[model][1])}")
+    return fibers, spec
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("FENICSFIBER_CACHE", Path.home() / ".cache" / "fenicsfiber"))
+
+
+def cached_library(kind: str, spec: NetworkSpec, comm):
+    """The scene's library: generated on rank 0 if not cached, then loaded everywhere."""
+    from fenicsfiber.networks.library import generate_library
+    from fenicsfiber.networks.model import CompiledLibrary
+    from fenicsfiber.networks.network import load_library
+
+    key = json.dumps({"type": kind, "count": spec.count, "seed": spec.seed, "generator": spec.generator},
+                     sort_keys=True)
+    path = cache_dir() / "networks" / f"{kind}-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
+    if comm.rank == 0 and not path.exists():
+        generate_library(kind, spec.count, spec.seed, path, **spec.generator)
+    comm.barrier()
+    networks, _ = load_library(path)
+    return CompiledLibrary(networks)
+
+
+def network_material(scene, domain):
+    """NetworkStress for the scene's fiber model on ``domain``."""
+    from fenicsfiber.coupling import NetworkStress
+    from fenicsfiber.networks.model import SolverOptions
+
+    library = cached_library(scene.model, scene.network, domain.comm)
+    return NetworkStress(domain, library, scene.fibers, scene.material, SolverOptions(**scene.network.solver),
+                         seed=scene.network.placement_seed)

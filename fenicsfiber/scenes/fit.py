@@ -1,0 +1,83 @@
+"""Fit Ef·Af of a fiber model to the shear target (MODEL.md §5), as the paper did.
+
+The network stress is linear in Ef·Af (equilibrium positions do not depend on it), so
+two simple-shear runs (Ef·Af = 1 and 2 nN) separate the network part s(γ) from the
+matrix part m(γ); Ef·Af minimises the relative misfit Σ ((Ef·Af s + m − τ)/τ)² at the
+target strains.  Each library draw (network seed) gives one value; a final run at the
+mean value checks the curve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from mpi4py import MPI
+
+from fenicsfiber.analysis.paper import SHEAR_TARGET
+from fenicsfiber.errors import SceneError
+from fenicsfiber.io.tables import format_table, write_csv, write_json
+from fenicsfiber.scenes.runner import run_shear
+from fenicsfiber.scenes.schema import Outputs, SimpleShearLoading
+
+
+def _curve(scene, EfAf, seed, comm):
+    """τ (Pa) on the scene's nominal strain grid (cut-backs add steps in between)."""
+    quiet = dataclasses.replace(scene.outputs, metrics=False, pictures=False, xdmf=False, stress=False)
+    run = dataclasses.replace(scene, fibers=dataclasses.replace(scene.fibers, EfAf=EfAf),
+                              network=dataclasses.replace(scene.network, seed=seed), outputs=quiet)
+    result = run_shear(run, comm, progress=False)
+    grid = np.linspace(0.0, scene.loading.max_shear_strain, scene.loading.steps + 1)
+    return grid, np.interp(grid, result["shear_strain"], result["shear_stress_Pa"])
+
+
+def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD) -> dict:
+    if scene.fibers is None or not isinstance(scene.loading, SimpleShearLoading):
+        raise SceneError("fit needs a fiber model (growth/delaunay) with loading.type = 'simple_shear'")
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise SceneError(f"fit: draws must be an integer >= 1, got {draws!r}")
+    gamma_t, tau_t = np.array(SHEAR_TARGET).T
+    if scene.loading.max_shear_strain < gamma_t.max() - 1e-12:
+        raise SceneError(f"fit: loading.max_shear_strain must reach {gamma_t.max()}")
+    w = 1.0 / tau_t**2
+    best = lambda s, m: float(np.sum(w * s * (tau_t - m)) / np.sum(w * s * s))
+    values, parts = [], []
+    for draw in range(draws):
+        seed = scene.network.seed + draw
+        g, one = _curve(scene, 1.0, seed, comm)
+        _, two = _curve(scene, 2.0, seed, comm)
+        parts.append((np.interp(gamma_t, g, two - one), np.interp(gamma_t, g, 2 * one - two)))
+        values.append(best(*parts[-1]))
+    # the library-average curve decides Ef·Af; the draws give its spread
+    EfAf = best(np.mean([p[0] for p in parts], axis=0), np.mean([p[1] for p in parts], axis=0))
+    curves = [_curve(scene, EfAf, scene.network.seed + draw, comm) for draw in range(draws)]
+    g = curves[0][0]
+    tau = np.mean([c[1] for c in curves], axis=0)
+    fitted = np.interp(gamma_t, g, tau)
+    relative = (fitted - tau_t) / tau_t
+    result = {
+        "scene": scene.name, "model": scene.model, "B": scene.fibers.B, "EfAf_nN": EfAf,
+        "EfAf_sd_nN": float(np.std(values)), "EfAf_per_draw_nN": values,
+        "target_strain": gamma_t.tolist(), "target_stress_Pa": tau_t.tolist(),
+        "fitted_stress_Pa": fitted.tolist(), "relative_error": relative.tolist(),
+        "max_relative_error": float(np.abs(relative).max()),
+        "curve_strain": g.tolist(), "curve_stress_Pa": tau.tolist(),
+    }
+    if comm.rank == 0:
+        out = scene.output_dir / f"{scene.name}_fit"
+        write_json(out / "fit.json", result)
+        write_csv(out / "fit_curve.csv", [{"shear_strain": a, "shear_stress_Pa": b} for a, b in zip(g, tau)])
+        if scene.outputs.pictures:
+            from fenicsfiber.io.pictures import curve_picture
+            from fenicsfiber.materials import Yeoh
+
+            gg = np.linspace(0, gamma_t.max(), 51)
+            curve_picture({f"{scene.model} (Ef·Af = {EfAf:.3g} nN)": (g, tau),
+                           "continuum (Yeoh, Table 1)": (gg, Yeoh().shear_stress(gg) * 1e3)},
+                          out / "fit.png", "shear strain γ", "shear stress τ (Pa)",
+                          "simple-shear fit (paper Fig. 2 analogue)", {"fibrin target": (gamma_t, tau_t)})
+        print(format_table(["γ", "target Pa", "fitted Pa", "rel. error"],
+                           [[a, b, c, d] for a, b, c, d in zip(gamma_t, tau_t, fitted, relative)]))
+        print(f"Ef·Af = {EfAf:.4g} nN (per draw {np.mean(values):.4g} ± {np.std(values):.2g}) over {draws} draw(s); "
+              f"max relative error {np.abs(relative).max():.1%}")
+    return result

@@ -1,0 +1,97 @@
+"""Fiber-model scenes: validation, library cache, shear fit, a small traction run."""
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from conftest import REPO
+from fenicsfiber.errors import SceneError
+from fenicsfiber.scenes import load_scene, parse_scene
+from fenicsfiber.scenes.fit import fit_fiber_stiffness
+from fenicsfiber.scenes.runner import run_traction
+
+SHEAR = REPO / "demos" / "delaunay_shear.toml"
+TRACTION = REPO / "demos" / "continuum_sweep.toml"
+DELAUNAY_TRACTION = {
+    "name": "delaunay_small", "model": "delaunay", "material.type": "neo_hookean", "material.G": 0.010, "material.nu": 0.49,
+    "fibers.EfAf": 29.3, "fibers.B": 3.0, "fibers.volume_fraction": 0.005, "fibers.fiber_radius": 0.05,
+    "network.count": 6, "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "geometry.thickness": 5.0,
+    "loading.steps": 3, "loading.total_force": 2.0,
+}
+
+
+def traction_raw():
+    raw = tomllib.loads(TRACTION.read_text())
+    for key in ("C10", "C20", "C30"):
+        del raw["material"][key]
+    return raw
+
+
+def test_shear_demo_loads():
+    scene = load_scene(SHEAR)
+    assert scene.model == "delaunay" and scene.fibers.B == 3.0 and scene.network.count == 24
+
+
+@pytest.mark.parametrize("key, value, field", [
+    ("fibers.B", 0.0, "fibers.B"),
+    ("fibers.EfAf", -1.0, "fibers.EfAf"),
+    ("fibers.volume_fraction", 1.5, "fibers.volume_fraction"),
+    ("network.count", 0, "network.count"),
+    ("network.colour", 1, "network: unknown"),
+    ("network.generator", {"spacing": 0.1, "holes": 2}, "network.generator"),
+    ("material.type", "yeoh", "material.type"),
+])
+def test_bad_fiber_scene_names_the_field(key, value, field):
+    raw = tomllib.loads(SHEAR.read_text())
+    if key == "material.type":
+        raw["material"] = {"type": "yeoh"}
+        with pytest.raises(SceneError, match=field.replace(".", r"\.")):
+            parse_scene(raw)
+        return
+    with pytest.raises(SceneError, match=field.replace(".", r"\.")):
+        parse_scene(raw, {key: value})
+
+
+def test_fiber_sections_need_a_fiber_model():
+    raw = tomllib.loads(TRACTION.read_text())
+    raw["fibers"] = {"EfAf": 1.0, "B": 3.0, "volume_fraction": 0.01, "fiber_radius": 0.05}
+    with pytest.raises(SceneError, match=r"\[fibers\] is only for"):
+        parse_scene(raw)
+    raw = tomllib.loads(SHEAR.read_text())
+    del raw["fibers"]
+    with pytest.raises(SceneError, match=r"missing section \[fibers\]"):
+        parse_scene(raw)
+
+
+def test_delaunay_shear_fit_within_ten_percent(shared_tmp, network_cache):
+    """MODEL.md §5 target from γ = 0.1 to 0.5 (2 network draws for speed; the CLI default is 3)."""
+    scene = load_scene(SHEAR, {"output.directory": str(shared_tmp), "output.pictures": False})
+    result = fit_fiber_stiffness(scene, draws=2)
+    assert result["max_relative_error"] <= 0.10
+    assert 10.0 < result["EfAf_nN"] < 60.0 and result["EfAf_sd_nN"] < 0.2 * result["EfAf_nN"]
+    assert len(list((network_cache / "networks").glob("delaunay-*.npz"))) >= 2  # one cached library per draw
+    if MPI.COMM_WORLD.rank == 0:
+        saved = json.loads((shared_tmp / "delaunay_shear_fit" / "fit.json").read_text())
+        assert saved["EfAf_nN"] == result["EfAf_nN"]
+
+
+def test_fit_rejects_a_continuum_scene():
+    with pytest.raises(SceneError, match="fiber model"):
+        fit_fiber_stiffness(load_scene(REPO / "demos" / "yeoh_shear.toml"))
+
+
+def test_delaunay_traction_run(shared_tmp):
+    raw = traction_raw()
+    scene = parse_scene(raw, {**DELAUNAY_TRACTION, "output.directory": str(shared_tmp)})
+    metrics = run_traction(scene, MPI.COMM_WORLD, progress=False)
+    assert metrics["converged"] and metrics["fa_displacement_mean_um"] > 0
+    assert metrics["fa_principal_stress_nodal_mean_Pa"] > 0
+    # K_eff = (F/A)/(ū/r̄) with F = 2 nN here
+    assert metrics["effective_stiffness_kPa"] == pytest.approx(
+        (2.0 / 24.0) / (metrics["fa_displacement_mean_um"] / 12.0))
+    if MPI.COMM_WORLD.rank == 0:
+        run_dir = shared_tmp / "delaunay_small_h5"
+        assert (run_dir / "fields.xdmf").exists() and (run_dir / "displacement.png").exists()

@@ -19,7 +19,7 @@ DELAUNAY_TRACTION = {
     "name": "delaunay_small", "model": "delaunay", "material.type": "neo_hookean", "material.G": 0.010, "material.nu": 0.49,
     "fibers.EfAf": 29.3, "fibers.B": 3.0, "fibers.volume_fraction": 0.005, "fibers.fiber_radius": 0.05,
     "network.count": 6, "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "geometry.thickness": 5.0,
-    "loading.steps": 3, "loading.total_force": 2.0,
+    "loading.steps": 3, "loading.total_force": 6.0,
 }
 
 
@@ -89,9 +89,16 @@ def test_delaunay_traction_run(shared_tmp):
     metrics = run_traction(scene, MPI.COMM_WORLD, progress=False)
     assert metrics["converged"] and metrics["fa_displacement_mean_um"] > 0
     assert metrics["fa_principal_stress_nodal_mean_Pa"] > 0
-    # K_eff = (F/A)/(ū/r̄) with F = 2 nN here
+    # K_eff = (F/A)/(ū/r̄) with F = 6 nN
     assert metrics["effective_stiffness_kPa"] == pytest.approx(
-        (2.0 / 24.0) / (metrics["fa_displacement_mean_um"] / 12.0))
+        (6.0 / 24.0) / (metrics["fa_displacement_mean_um"] / 12.0))
+    # microstructure: fibers align under the FA; forces split into tension and compression
+    assert metrics["delta_alpha_top_elements_to_fa_end"] > 0
+    assert 0 < metrics["fa_fiber_tension_fraction"] < 1 and metrics["fa_networks"] > 0
+    assert metrics["fa_fiber_force_max"] > 0 > metrics["fa_fiber_force_min"]
+    assert 0 <= metrics["depth_delta_alpha_above_threshold_um"] <= 5.0
     if MPI.COMM_WORLD.rank == 0:
         run_dir = shared_tmp / "delaunay_small_h5"
-        assert (run_dir / "fields.xdmf").exists() and (run_dir / "displacement.png").exists()
+        assert (run_dir / "displacement.png").exists()
+        xdmf = (run_dir / "fields.xdmf").read_text()
+        assert all(f'Name="{n}"' in xdmf for n in ("alpha", "delta_alpha", "alignment_direction"))

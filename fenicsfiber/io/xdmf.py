@@ -33,5 +33,16 @@ class FieldWriter:
                 f.x.scatter_forward()
                 self._file.write_function(f, t)
 
+    def write_cell_fields(self, t: float, fields: dict) -> None:
+        """DG0 fields on the owned cells: name -> (cells, …) array (scalar or 3-vector)."""
+        domain = self.problem.domain
+        for name, values in fields.items():
+            shape = () if values.ndim == 1 else (values.shape[1],)
+            f = fem.Function(fem.functionspace(domain, ("DG", 0, shape) if shape else ("DG", 0)), name=name)
+            f.x.array.reshape(len(f.x.array) // max(1, int(np.prod(shape))), -1)[:len(values)] = \
+                values.reshape(len(values), -1)
+            f.x.scatter_forward()
+            self._file.write_function(f, t)
+
     def close(self) -> None:
         self._file.close()

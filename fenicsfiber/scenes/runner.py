@@ -89,6 +89,20 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         if writer is not None:
             cell_stress = sampler.cell_average(sampler.gauss()) if sampler is not None else None
             writer.write(result.load_factor, cell_stress)
+            if scene.fibers is not None and result.load_factor >= 1.0 - 1e-12:
+                _, (alpha, delta, direction) = microstructure()
+                writer.write_cell_fields(1.0, {"alpha": alpha, "delta_alpha": delta,
+                                               "alignment_direction": direction})
+
+    cache = {}
+
+    def microstructure():
+        if "value" not in cache:
+            from fenicsfiber.analysis.microstructure import microstructure_metrics
+
+            material = problem.material
+            cache["value"] = microstructure_metrics(gel, material, material.deformation_gradient())
+        return cache["value"]
 
     try:
         history = solve_load_path(problem, scene.loading.steps, scene.loading.max_cutbacks, on_step)
@@ -110,6 +124,8 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         gauss = sampler.gauss() if sampler is not None else None
         nodal = sampler.nodal(gauss) if sampler is not None else None
         metrics.update(traction_metrics(gel, problem.u, nodal, gauss, scene.loading.total_force))
+        if scene.fibers is not None:
+            metrics.update(microstructure()[0])
     profile = top_surface_profile(gel, problem.u) if (outputs.metrics or outputs.pictures) else None
     if outputs.pictures:
         from fenicsfiber.io.pictures import displacement_picture, profile_picture

@@ -3,7 +3,6 @@
 import json
 import tomllib
 
-import numpy as np
 import pytest
 from mpi4py import MPI
 
@@ -15,19 +14,10 @@ from fenicsfiber.scenes.runner import run_traction
 
 SHEAR = REPO / "demos" / "delaunay_shear.toml"
 TRACTION = REPO / "demos" / "continuum_sweep.toml"
-DELAUNAY_TRACTION = {
-    "name": "delaunay_small", "model": "delaunay", "material.type": "neo_hookean", "material.G": 0.010, "material.nu": 0.49,
-    "fibers.EfAf": 29.3, "fibers.B": 3.0, "fibers.volume_fraction": 0.005, "fibers.fiber_radius": 0.05,
-    "network.count": 6, "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "geometry.thickness": 5.0,
-    "loading.steps": 3, "loading.total_force": 6.0,
-}
-
-
-def traction_raw():
-    raw = tomllib.loads(TRACTION.read_text())
-    for key in ("C10", "C20", "C30"):
-        del raw["material"][key]
-    return raw
+DELAUNAY_DEMO = REPO / "demos" / "delaunay_traction.toml"
+#: A coarse, few-step variant of the Delaunay traction demo.
+DELAUNAY_FAST = {"name": "delaunay_small", "network.count": 6, "geometry.fine_size": 1.5,
+                 "geometry.coarse_size": 8.0, "geometry.thickness": 5.0, "loading.steps": 3}
 
 
 def test_shear_demo_loads():
@@ -83,9 +73,9 @@ def test_fit_rejects_a_continuum_scene():
         fit_fiber_stiffness(load_scene(REPO / "demos" / "yeoh_shear.toml"))
 
 
-def test_delaunay_traction_run(shared_tmp):
-    raw = traction_raw()
-    scene = parse_scene(raw, {**DELAUNAY_TRACTION, "output.directory": str(shared_tmp)})
+def test_delaunay_traction_demo_small(shared_tmp):
+    scene = load_scene(DELAUNAY_DEMO, {**DELAUNAY_FAST, "output.directory": str(shared_tmp)})
+    assert scene.loading.total_force == 6.0 and scene.fibers.EfAf == load_scene(SHEAR).fibers.EfAf
     metrics = run_traction(scene, MPI.COMM_WORLD, progress=False)
     assert metrics["converged"] and metrics["fa_displacement_mean_um"] > 0
     assert metrics["fa_principal_stress_nodal_mean_Pa"] > 0

@@ -18,7 +18,7 @@ from fenicsfiber.analysis.paper import SHEAR_TARGET
 from fenicsfiber.errors import SceneError
 from fenicsfiber.io.tables import format_table, write_csv, write_json
 from fenicsfiber.scenes.runner import run_shear
-from fenicsfiber.scenes.schema import Outputs, SimpleShearLoading
+from fenicsfiber.scenes.schema import SimpleShearLoading
 
 
 def _curve(scene, EfAf, seed, comm):

@@ -14,16 +14,9 @@ from mpi4py import MPI
 from fenicsfiber.analysis.traction import _gather, fa_cells
 
 
-def _orientation_2d(nodes, fibers):
-    d = (nodes[fibers[:, 1]] - nodes[fibers[:, 0]])[:, :2]
-    lengths = np.linalg.norm(d, axis=1)
-    keep = lengths > 0
-    return np.einsum("fi,fj->ij", d[keep], d[keep] / lengths[keep, None]) / lengths[keep].sum()
-
-
 def point_measures(material, F):
     """Per Gauss point: α, Δα, 2D orientation tensor, fiber-force statistics."""
-    from fenicsfiber.networks.measures import fiber_force_statistics
+    from fenicsfiber.networks.measures import fiber_force_statistics, orientation_tensor_2d
     from fenicsfiber.networks.model import deformed_positions
 
     model = material.model
@@ -34,8 +27,8 @@ def point_measures(material, F):
     for p in range(n):
         net = lib.networks[model.network_of_point[p]]
         x = deformed_positions(model, p, F[p])
-        w0 = np.linalg.eigvalsh(_orientation_2d(net.nodes, net.fibers))
-        omega[p] = _orientation_2d(x, net.fibers)
+        w0 = np.linalg.eigvalsh(orientation_tensor_2d(net.nodes, net.fibers))
+        omega[p] = orientation_tensor_2d(x, net.fibers)
         w = np.linalg.eigvalsh(omega[p])
         alpha[p] = 1.0 - w[0] / w[1]
         delta[p] = alpha[p] - (1.0 - w0[0] / w0[1])

@@ -15,15 +15,19 @@ def orientation_tensor(nodes, fibers) -> np.ndarray:
     return np.einsum("fi,fj->ij", d, d / lengths[:, None]) / lengths.sum()
 
 
-def alignment_2d(nodes, fibers) -> tuple[float, np.ndarray]:
-    """Strength of alignment α = 1 − λ_min/λ_max of the x–y projected tensor, and the
-    principal direction (unit 2-vector)."""
+def orientation_tensor_2d(nodes, fibers) -> np.ndarray:
+    """Length-weighted orientation tensor of the fibers' x–y projections (2×2)."""
     d = (nodes[fibers[:, 1]] - nodes[fibers[:, 0]])[:, :2]
     lengths = np.linalg.norm(d, axis=1)
     keep = lengths > 0
     d, lengths = d[keep], lengths[keep]
-    omega = np.einsum("fi,fj->ij", d, d / lengths[:, None]) / lengths.sum()
-    values, vectors = np.linalg.eigh(omega)
+    return np.einsum("fi,fj->ij", d, d / lengths[:, None]) / lengths.sum()
+
+
+def alignment_2d(nodes, fibers) -> tuple[float, np.ndarray]:
+    """Strength of alignment α = 1 − λ_min/λ_max of the x–y projected tensor, and the
+    principal direction (unit 2-vector)."""
+    values, vectors = np.linalg.eigh(orientation_tensor_2d(nodes, fibers))
     return float(1.0 - values[0] / values[1]), vectors[:, 1]
 
 

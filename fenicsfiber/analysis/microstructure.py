@@ -9,21 +9,19 @@ direction of their mean orientation tensor.
 from __future__ import annotations
 
 import numpy as np
-from mpi4py import MPI
 
 from fenicsfiber.analysis.traction import _gather, fa_cells
 
 
 def point_measures(material, F):
-    """Per Gauss point: α, Δα, 2D orientation tensor, fiber-force statistics."""
-    from fenicsfiber.networks.measures import fiber_force_statistics, orientation_tensor_2d
+    """Per Gauss point: α, Δα and the deformed 2D orientation tensor."""
+    from fenicsfiber.networks.measures import orientation_tensor_2d
     from fenicsfiber.networks.model import deformed_positions
 
     model = material.model
     lib = model.library
     n = model.points
     alpha, delta, omega = np.empty(n), np.empty(n), np.empty((n, 2, 2))
-    forces = []
     for p in range(n):
         net = lib.networks[model.network_of_point[p]]
         x = deformed_positions(model, p, F[p])
@@ -32,30 +30,42 @@ def point_measures(material, F):
         w = np.linalg.eigvalsh(omega[p])
         alpha[p] = 1.0 - w[0] / w[1]
         delta[p] = alpha[p] - (1.0 - w0[0] / w0[1])
-        forces.append(fiber_force_statistics(net.nodes, x, net.fibers, model.fibers.EfAf, model.fibers.B))
-    return alpha, delta, omega, forces
+    return alpha, delta, omega
+
+
+def force_statistics(material, F, points) -> list[dict]:
+    """Fiber-force statistics of the networks at the given Gauss points."""
+    from fenicsfiber.networks.measures import fiber_force_statistics
+    from fenicsfiber.networks.model import deformed_positions
+
+    model = material.model
+    out = []
+    for p in points:
+        net = model.library.networks[model.network_of_point[p]]
+        x = deformed_positions(model, p, F[p])
+        out.append(fiber_force_statistics(net.nodes, x, net.fibers, model.fibers.EfAf, model.fibers.B))
+    return out
 
 
 def cell_measures(material, F):
     """Per owned cell: mean α, mean Δα and the unit principal direction (x, y, 0)."""
-    alpha, delta, omega, forces = point_measures(material, F)
+    alpha, delta, omega = point_measures(material, F)
     ncells = len(material.cells)
     per = alpha.reshape(ncells, -1), delta.reshape(ncells, -1), omega.reshape(ncells, -1, 2, 2).mean(axis=1)
     _, vectors = np.linalg.eigh(per[2])
     direction = np.zeros((ncells, 3))
     direction[:, :2] = vectors[:, :, 1]
-    return per[0].mean(axis=1), per[1].mean(axis=1), direction, forces
+    return per[0].mean(axis=1), per[1].mean(axis=1), direction
 
 
 def microstructure_metrics(gel_mesh, material, F, threshold: float = 0.1) -> tuple[dict, tuple]:
     """Metrics dict (same on every rank) and the per-cell (α, Δα, direction) arrays."""
     domain = gel_mesh.mesh
     g = gel_mesh.geometry
-    alpha, delta, direction, forces = cell_measures(material, F)
+    alpha, delta, direction = cell_measures(material, F)
     centres = domain.geometry.x[domain.geometry.dofmaps[0][material.cells]].mean(axis=1)
-    cell_ids = fa_cells(gel_mesh)
     points = F.shape[0] // len(material.cells)
-    fa_forces = [forces[c * points + q] for c in cell_ids for q in range(points)]
+    fa_forces = force_statistics(material, F, [c * points + q for c in fa_cells(gel_mesh) for q in range(points)])
     data = _gather(domain.comm, np.column_stack([centres, delta]))
     fa = domain.comm.gather(fa_forces, root=0)
     result = None

@@ -11,7 +11,9 @@ from pathlib import Path
 
 def _atomic_write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    # a name per writer: two processes writing the same file (e.g. ranks each running a
+    # COMM_SELF problem) must not rename each other's temporary away
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
 

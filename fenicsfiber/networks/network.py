@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,7 @@ def save_library(path: str | Path, networks: list[Network], generator: str, para
         arrays[f"nodes_{i}"], arrays[f"fibers_{i}"], arrays[f"boundary_{i}"] = net.nodes, net.fibers, net.boundary
     meta = {"generator": generator, "parameters": parameters, "seed": seed, "count": len(networks)}
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")  # per writer: jobs may share a cache
     np.savez_compressed(tmp, metadata=np.array(json.dumps(meta)), **arrays)
     tmp.replace(path)
     return path

@@ -1,4 +1,5 @@
-"""Command line: ``fenicsfiber run SCENE.toml`` and ``fenicsfiber sweep SCENE.toml --thickness …``."""
+"""Command line: ``fenicsfiber run|sweep|fit SCENE.toml``, ``fenicsfiber compare SCENE.toml …`` and
+``fenicsfiber networks generate|stats``."""
 
 from __future__ import annotations
 
@@ -33,6 +34,12 @@ def main(argv=None) -> int:
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         if name == "sweep":
             p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
+    compare = sub.add_parser("compare", help="traction scenes over thicknesses in one table beside the paper's")
+    compare.add_argument("scenes", nargs="+")
+    compare.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: each scene's [sweep]")
+    compare.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of every scene")
+    compare.add_argument("--rerun", action="store_true", help="run again even where a matching saved run exists")
+    compare.add_argument("--quiet", action="store_true", help="no progress bar")
     fit = sub.add_parser("fit", help="fit Ef·Af of a fiber-model shear scene to the shear target")
     fit.add_argument("scene")
     fit.add_argument("--draws", type=int, default=3, help="network library draws (seeds) to average")
@@ -54,6 +61,12 @@ def main(argv=None) -> int:
     from fenicsfiber.scenes import load_scene
 
     try:
+        if args.command == "compare":
+            from fenicsfiber.scenes.comparison import run_comparison
+
+            scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
+            run_comparison(scenes, args.thickness, reuse=not args.rerun, progress=not args.quiet)
+            return 0
         scene = load_scene(args.scene, _overrides(args.set))
         if args.command == "fit":
             from fenicsfiber.scenes.fit import fit_fiber_stiffness

@@ -30,3 +30,20 @@ def table2(model: str, thickness: float):
     """(u mean, u SD, stress mean, stress SD) for a paper thickness, else None."""
     row = TABLE2.get(model, {}).get(int(thickness)) if float(thickness).is_integer() else None
     return None if row is None else (*row["u"], *row["s"])
+
+#: Mean Δα over the 25 top elements from x = 0 to 15 µm, for h = 10, 30, 50 µm.
+DELTA_ALPHA_TOP = {"growth": {10: 0.35, 30: 0.39, 50: 0.40}, "delaunay": {10: 0.32, 30: 0.35, 50: 0.36}}
+
+#: Depth (µm) reached by elements with Δα > 0.1 ("~10, 30, 40 µm" growth, "~10 µm" Delaunay).
+DEPTH_DELTA_ALPHA = {"growth": {10: 10.0, 30: 30.0, 50: 40.0}, "delaunay": {10: 10.0, 30: 10.0, 50: 10.0}}
+
+
+def at_thickness(table: dict, model: str, thickness: float):
+    """A per-thickness paper value (``DEPTH_09``, ``DELTA_ALPHA_TOP``, …) or None."""
+    return table.get(model, {}).get(int(thickness)) if float(thickness).is_integer() else None
+
+
+def stiffness_ratio(model: str, thickness: float):
+    """The paper's K_eff(h)/K_eff(10) = ū(10)/ū(h) from Table 2 (MODEL.md §4), or None."""
+    here, ref = table2(model, thickness), table2(model, 10.0)
+    return None if here is None or ref is None else ref[0] / here[0]

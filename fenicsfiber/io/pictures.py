@@ -81,6 +81,30 @@ def curve_picture(series: dict, path: Path, xlabel: str, ylabel: str, title: str
     _finish(fig, ax, path, xlabel, ylabel, title)
 
 
+def stiffness_picture(curves: dict, paper_ratios: dict, path: Path) -> None:
+    """Paper Fig. 6 analogue: K_eff (kPa) and K_eff/K_eff(first h) against thickness for
+    ``curves`` label -> (h, K), with ``paper_ratios`` label -> (h, ratio) or None as
+    open squares in the curve's colour."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for label, (h, k) in curves.items():
+        k = np.asarray(k, float)
+        line, = axes[0].plot(h, k, "o-", label=label)
+        axes[1].plot(h, k / k[0], "o-", color=line.get_color(), label=label)
+        if paper_ratios.get(label):
+            axes[1].plot(*paper_ratios[label], "s", mfc="none", color=line.get_color(), label=f"{label}: paper")
+    for ax, ylabel in zip(axes, ("K_eff (kPa)", "K_eff / K_eff(first h)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("gel thickness h (µm)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=8)
+    fig.suptitle("effective stiffness against gel thickness (paper Fig. 6 analogue)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)

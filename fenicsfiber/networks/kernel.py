@@ -13,7 +13,10 @@ energy U = Σ_f ∫ T dl is minimised by Newton's method with safeguards for flo
   ∫ T dl with each Δl computed from the step itself (U_new − U_old cancels near
   convergence, and so does l₁ − l₀).
 
-Convergence: max |interior force| ≤ atol·EfAf + rtol·max |fiber force|.
+Convergence: max |interior force| ≤ atol·EfAf·max|E| + rtol·max |fiber force|, or, with
+stress_rtol > 0, a full exact Newton step that would move the network stress by less
+than stress_rtol (relative; the same strain-scaled floor): floppy growth networks creep
+along near-mechanisms for hundreds of steps after their stress has stopped moving.
 The tangent comes from static condensation, reusing the last Newton factorisation
 when that was a full exact step; the interior sensitivity dx/dF is also the
 predictor for the next F.  Tried and measured worse here: Levenberg–Marquardt
@@ -109,6 +112,25 @@ def _assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
 
 
 @njit(cache=True)
+def _residual_max(pos, fibers, L, EfAf, B, node_dof, g):
+    """max |interior force| at pos (g is scratch, left holding the forces)."""
+    g[:] = 0.0
+    n = np.empty(3)
+    for f in range(fibers.shape[0]):
+        l, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
+        dp, dq = node_dof[fibers[f, 0]], node_dof[fibers[f, 1]]
+        for i in range(3):
+            if dq >= 0:
+                g[dq + i] += T * n[i]
+            if dp >= 0:
+                g[dp + i] -= T * n[i]
+    r = 0.0
+    for i in range(len(g)):
+        r = max(r, abs(g[i]))
+    return r
+
+
+@njit(cache=True)
 def _energy_change(pos, step, node_dof, fibers, L, EfAf, B):
     """U(x + step) − U(x) summed fiber by fiber as ∫ T dl (3-point Gauss), so two large
     totals never cancel, with each Δl taken from the step itself,
@@ -138,8 +160,68 @@ def _energy_change(pos, step, node_dof, fibers, L, EfAf, B):
 
 
 @njit(cache=True)
+def _stress_change(pos, step, node_dof, fibers, L, EfAf, B):
+    """‖δ(Σ_b x_b ⊗ f_b)‖ predicted by the linearised interior step, and ‖Σ_b x_b ⊗ f_b‖
+    (Frobenius; τ is these times 1/a²): how much the stress would still move."""
+    n = np.empty(3)
+    df = np.empty(3)
+    change = np.zeros((3, 3))
+    total = np.zeros((3, 3))
+    for f in range(fibers.shape[0]):
+        p, q = fibers[f, 0], fibers[f, 1]
+        dp, dq = node_dof[p], node_dof[q]
+        if dp >= 0 and dq >= 0:
+            continue
+        l, T, k = _fiber_state(pos, fibers, L, EfAf, B, f, n)
+        for b, sign in ((p, -1.0), (q, 1.0)):  # the sign convention of _stress_and_tangent
+            if node_dof[b] < 0:
+                for i in range(3):
+                    for j in range(3):
+                        total[i, j] += pos[b, i] * sign * T * n[j]
+        if dp < 0 and dq < 0:
+            continue
+        a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
+        da = node_dof[a]
+        geo = T / l
+        for r in range(3):
+            s = 0.0
+            for c in range(3):
+                s += ((k - geo) * n[r] * n[c] + (geo if r == c else 0.0)) * step[da + c]
+            df[r] = s
+        for i in range(3):
+            for j in range(3):
+                change[i, j] += pos[b, i] * df[j]
+    return math.sqrt(np.sum(change * change)), math.sqrt(np.sum(total * total))
+
+
+@njit(cache=True)
+def _strain_size(F):
+    """max |E_ij|, E = (FᵀF − I)/2 (objective: zero for rigid rotations)."""
+    e = 0.0
+    for i in range(3):
+        for j in range(3):
+            c = 0.0
+            for k in range(3):
+                c += F[k, i] * F[k, j]
+            e = max(e, abs(0.5 * (c - (1.0 if i == j else 0.0))))
+    return e
+
+
+@njit(cache=True)
+def _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, floor):
+    """The stress is converged when the full exact Newton step would change it by less
+    than stress_rtol: the residual left then lies along near-mechanisms, which carry no
+    stress (and along which the equilibrium is not unique)."""
+    if stress_rtol <= 0.0:
+        return False
+    change, total = _stress_change(pos, step, node_dof, fibers, L, EfAf, B)
+    return change <= stress_rtol * total + floor
+
+
+@njit(cache=True)
 def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, rowcol, rowoff,
-                  EfAf, B, inv_a2, rtol, atol, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
+                  EfAf, B, inv_a2, rtol, atol, stress_rtol, max_it, x_int, want_sensitivity, sens, tau, dtau,
+                  want_tangent):
     """Equilibrate one network at F (x_int in/out); fill τ = Jσ (kPa) and, if asked,
     dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF.
 
@@ -163,6 +245,10 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     exact = False
     t = 0.0
     _positions(F, X, node_dof, x_int, pos)
+    # the absolute tolerances scale with the strain: near F = I every force does, and a
+    # fixed floor would accept a nearly affine guess as converged (stress noise of
+    # atol/|E| relative, which stalls the macro Newton on its first load steps)
+    force_floor = atol * EfAf * _strain_size(F)
     it = 0
     code = NOT_CONVERGED
     res = np.inf
@@ -174,13 +260,37 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         if not np.isfinite(res):
             code = NON_FINITE
             break
-        if res <= atol * EfAf + rtol * tmax:
+        if res <= force_floor + rtol * tmax:
             code = CONVERGED
             break
         if it >= max_it:
             break
         Lv[:] = A
         exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
+        if not exact and res <= SADDLE_SWITCH * tmax:
+            # near an equilibrium that still has a few unstable (buckling) modes, the
+            # modified Hessian converges only linearly: try the exact, indefinite Newton
+            # step and take it when it halves the force residual
+            Lv[:] = A
+            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+            for i in range(ndof):
+                step[i] = -g[i]
+            _solve(colptr, rowidx, Lv, signs, step)
+            if _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
+                code = CONVERGED
+                reusable = True
+                break
+            for i in range(ndof):
+                x_try[i] = x_int[i] + step[i]
+            _positions(F, X, node_dof, x_try, trial)
+            r_try = _residual_max(trial, fibers, L, EfAf, B, node_dof, work)
+            work[:] = 0.0
+            if r_try <= 0.5 * res:  # False for NaN
+                x_int[:] = x_try
+                pos[:] = trial
+                it += 1
+                reusable = False  # the step may be long along near-mechanisms
+                continue
         if not exact:
             Lv[:] = A_mod
             _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
@@ -190,6 +300,10 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         slope = 0.0
         for i in range(ndof):
             slope += g[i] * step[i]
+        if exact and _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
+            code = CONVERGED
+            reusable = True  # Lv is the exact factorisation at this very state
+            break
         if not slope < 0.0:  # no descent left along this factorisation: steepest descent
             for i in range(ndof):
                 step[i] = -g[i] / (abs(A_mod[colptr[i]]) + 1e-300)
@@ -210,7 +324,12 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         x_int[:] = x_try
         pos[:] = trial
         it += 1
-        reusable = exact and t == 1.0
+        moved = 0.0
+        for i in range(ndof):
+            moved = max(moved, abs(step[i]))
+        # the factorisation before a full exact step serves the tangent only when the
+        # step was tiny: near-mechanism components make "converged" steps long
+        reusable = exact and t == 1.0 and moved <= REUSE_STEP
     if code == CONVERGED and (want_tangent or want_sensitivity) and not reusable:
         # the exact Hessian at the converged state; after a full exact Newton step the
         # factorisation of that step is reused instead (off by O(last step))
@@ -317,6 +436,12 @@ def _affine_increment(x_int, X, node_dof, F, F_last):
                     x_int[d + i] += (F[i, j] - F_last[i, j]) * X[a, j]
 
 
+#: Largest last step (nondimensional) after which its factorisation is reused for the tangent.
+REUSE_STEP = 1e-8
+
+#: The exact indefinite Newton step is tried once max |residual| ≤ this × max |T|.
+SADDLE_SWITCH = 1e-2
+
 #: The sensitivity predictor is trusted while it moves no node by more than this many
 #: times the largest component of ΔF.
 PREDICTOR_BOUND = 5.0
@@ -328,7 +453,7 @@ SUBSTEPS = 4
 @njit(cache=True)
 def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                      nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol,
-                     max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
+                     stress_rtol, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
     """solve_network on library network k, sliced out of the concatenated arrays."""
     n0, n1 = node_ptr[k], node_ptr[k + 1]
     f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
@@ -337,14 +462,14 @@ def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_m
     e0, e1 = rent_ptr[k], rent_ptr[k + 1]
     return solve_network(Fq, X[n0:n1], node_dof[n0:n1], fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
                          colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
-                         rowcol[e0:e1], rowoff[e0:e1], EfAf, B, inv_a2[k], rtol, atol, max_it,
+                         rowcol[e0:e1], rowoff[e0:e1], EfAf, B, inv_a2[k], rtol, atol, stress_rtol, max_it,
                          x_int, want_sensitivity, sens, tau, dtau, want_tangent)
 
 
 @njit(cache=True, parallel=True)
 def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map,
                    dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
-                   rtol, atol, max_it, x_state, x_ptr, sens_state, F_last, has_sens, predictor,
+                   rtol, atol, stress_rtol, max_it, x_state, x_ptr, sens_state, F_last, has_sens, predictor,
                    want_tangent, tau, dtau, codes, iterations, residuals):
     """All quadrature points in parallel; each has its own interior positions in x_state."""
     for qp in prange(F.shape[0]):
@@ -377,13 +502,13 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
         if not used_sensitivity:
             _affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
         code, it, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, max_it, x_int, predictor, sens,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, max_it, x_int, predictor, sens,
                                              tau[qp], dtau[qp], want_tangent)
         if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
             x_int[:] = x_start
             _affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
             code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, max_it, x_int, predictor, sens,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, max_it, x_int, predictor, sens,
                                              tau[qp], dtau[qp], want_tangent)
             it += it2
         if code != CONVERGED:  # continuation: F_last → F in sub-increments from the last state
@@ -397,7 +522,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                 _affine_increment(x_int, Xk, dofs, F_sub, F_prev)
                 F_prev[:, :] = F_sub
                 code, it2, res = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, max_it, x_int, predictor, sens,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, max_it, x_int, predictor, sens,
                                              tau[qp], dtau[qp], want_tangent and sub == SUBSTEPS)
                 it += it2
                 if code != CONVERGED:

@@ -116,7 +116,7 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
             writer.close()
     solve_time = time.perf_counter() - start
 
-    metrics = {"scene": scene.name, "model": scene.model, "converged": True,
+    metrics = {"scene": scene.name, "model": scene.model, "scene_fingerprint": scene.fingerprint, "converged": True,
                "load_steps": len(history), "newton_iterations": int(sum(r.iterations for r in history)),
                "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
                "wall_time_s": solve_time}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import tomllib
 from pathlib import Path
 
@@ -104,6 +105,13 @@ class Scene:
     @property
     def output_dir(self) -> Path:
         return Path(self.outputs.directory)
+
+    @property
+    def fingerprint(self) -> str:
+        """A hash of everything that decides a run's results (not its outputs): a saved
+        run is reused by ``fenicsfiber compare`` only when this matches."""
+        physics = dataclasses.replace(self, outputs=None, sweep_thickness=())
+        return hashlib.sha256(repr(physics).encode()).hexdigest()[:16]
 
 
 def _table(raw: dict, key: str, required: bool = True) -> dict:

@@ -1,0 +1,123 @@
+"""The paper's comparison (MODEL.md §5): traction scenes (continuum, growth, Delaunay) over
+thicknesses, in one table beside the paper's Tables 2 and 3, with K_eff, K_eff/K_eff(10)
+(a Fig. 6 analogue PNG), the propagation depths and Δα.
+
+A run whose saved ``metrics.json`` carries the same scene fingerprint (every physics
+field of the scene at that thickness) is reused, so a long comparison can be resumed
+and extended; ``reuse=False`` runs everything again.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from mpi4py import MPI
+
+from fenicsfiber.analysis import paper
+from fenicsfiber.analysis.thickness import fit_saturation
+from fenicsfiber.errors import SceneError
+from fenicsfiber.io.tables import format_table, write_csv, write_json
+from fenicsfiber.scenes.runner import run_traction
+
+#: (column, metric key or callable of (row, model, h), format) of the comparison table.
+COLUMNS = (
+    ("u_FA um", "fa_displacement_mean_um"), ("sd", "fa_displacement_sd_um"),
+    ("paper", lambda m, h: (paper.table2(m, h) or (None,))[0]),
+    ("s1_FA Pa", "fa_principal_stress_nodal_mean_Pa"), ("sd", "fa_principal_stress_nodal_sd_Pa"),
+    ("paper", lambda m, h: (paper.table2(m, h) or (None,) * 3)[2]),
+    ("K_eff kPa", "effective_stiffness_kPa"), ("K/K(h1)", "effective_stiffness_normalised"),
+    ("paper", paper.stiffness_ratio),
+    ("depth0.9", "depth_u_above_threshold_um"), ("paper", lambda m, h: paper.at_thickness(paper.DEPTH_09, m, h)),
+    ("da_top", "delta_alpha_top_elements_to_fa_end"),
+    ("paper", lambda m, h: paper.at_thickness(paper.DELTA_ALPHA_TOP, m, h)),
+    ("depth da>0.1", "depth_delta_alpha_above_threshold_um"),
+    ("paper", lambda m, h: paper.at_thickness(paper.DEPTH_DELTA_ALPHA, m, h)),
+    ("time s", "wall_time_s"),
+)
+
+
+def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, progress: bool = True) -> dict:
+    """The metrics of ``scene`` at its thickness: the saved ones if they match, else a run."""
+    path = scene.output_dir / f"{scene.name}_h{scene.geometry.thickness:g}" / "metrics.json"
+    saved = None
+    if comm.rank == 0 and reuse and path.exists():
+        saved = json.loads(path.read_text())
+        if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
+            saved = None
+    saved = comm.bcast(saved, root=0)
+    return saved if saved is not None else run_traction(scene, comm, progress)
+
+
+def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = True,
+                   progress: bool = True) -> dict:
+    """Every scene at every thickness (default: each scene's [sweep]); writes
+    ``comparison/`` (JSON, CSV, a Markdown table, effective_stiffness.png) under the
+    first scene's output directory and returns the summary."""
+    if not scenes:
+        raise SceneError("a comparison needs at least one traction scene")
+    names = [s.name for s in scenes]
+    if len(set(names)) != len(names):
+        raise SceneError(f"scene names must differ (their runs share an output folder): {names}")
+    for scene in scenes:
+        if not hasattr(scene.loading, "total_force"):
+            raise SceneError(f"scene {scene.name!r}: a comparison needs loading.type = 'focal_adhesion'")
+    models = {}
+    for scene in scenes:
+        hs = [float(h) for h in (thicknesses or scene.sweep_thickness)]
+        if not hs:
+            raise SceneError(f"scene {scene.name!r}: no thicknesses (give them, or a [sweep] list)")
+        runs = [saved_or_run(scene.with_thickness(h), comm, reuse, progress) for h in hs]
+        reference = runs[0]["effective_stiffness_kPa"]
+        rows = []
+        for h, run in zip(hs, runs):
+            row = {"thickness_um": h, **{k: run.get(k) for _, k in COLUMNS if isinstance(k, str)}}
+            row["effective_stiffness_normalised"] = run["effective_stiffness_kPa"] / reference
+            row["top_displacement_max_um"] = run["top_displacement_max_um"]
+            rows.append(row)
+        entry = {"model": scene.model, "runs": rows}
+        if len(hs) >= 2:
+            entry["saturation_fit"] = fit_saturation(hs, [r["top_displacement_max_um"] for r in rows])
+        models[scene.name] = entry
+    summary = {"models": models}
+    if comm.rank == 0:
+        out = scenes[0].output_dir / "comparison"
+        text = comparison_table(summary)
+        write_json(out / "comparison.json", summary)
+        write_csv(out / "comparison.csv", [{"scene": n, **r} for n, e in models.items() for r in e["runs"]])
+        (out / "comparison.md").write_text(text + "\n")
+        if scenes[0].outputs.pictures:
+            from fenicsfiber.io.pictures import stiffness_picture
+
+            stiffness_picture(*_stiffness_curves(summary), out / "effective_stiffness.png")
+        print(text)
+    return summary
+
+
+def comparison_table(summary: dict) -> str:
+    rows = []
+    for name, entry in summary["models"].items():
+        model = entry["model"]
+        for r in entry["runs"]:
+            h = r["thickness_um"]
+            rows.append([name, h] + [key(model, h) if callable(key) else r.get(key) for _, key in COLUMNS])
+    text = format_table(["scene", "h um"] + [c for c, _ in COLUMNS], rows)
+    fits = []
+    for name, entry in summary["models"].items():
+        if "saturation_fit" in entry:
+            fit, ref = entry["saturation_fit"], paper.TABLE3.get(entry["model"])
+            fits.append([name, fit["u_inf_um"], fit["h_crit_um"], *(ref or (None, None))])
+    if fits:
+        text += "\n\n" + format_table(["scene", "u_inf um", "h_crit um", "paper u_inf", "paper h_crit"], fits)
+    return text
+
+
+def _stiffness_curves(summary: dict):
+    """label -> (h, K_eff) and label -> (h, the paper's K/K10) for the Fig. 6 picture."""
+    curves, ratios = {}, {}
+    for name, entry in summary["models"].items():
+        h = [r["thickness_um"] for r in entry["runs"]]
+        curves[name] = (h, [r["effective_stiffness_kPa"] for r in entry["runs"]])
+        ref = [(t, paper.stiffness_ratio(entry["model"], t)) for t in h]
+        ratios[name] = tuple(zip(*[(t, v) for t, v in ref if v is not None])) or None
+    return curves, ratios

@@ -15,6 +15,8 @@ from fenicsfiber.scenes.runner import run_traction
 SHEAR = REPO / "demos" / "delaunay_shear.toml"
 TRACTION = REPO / "demos" / "continuum_sweep.toml"
 DELAUNAY_DEMO = REPO / "demos" / "delaunay_traction.toml"
+GROWTH_SHEAR = REPO / "demos" / "growth_shear.toml"
+GROWTH_DEMO = REPO / "demos" / "growth_traction.toml"
 #: A coarse, few-step variant of the Delaunay traction demo.
 DELAUNAY_FAST = {"name": "delaunay_small", "network.count": 6, "geometry.fine_size": 1.5,
                  "geometry.coarse_size": 8.0, "geometry.thickness": 5.0, "loading.steps": 3}
@@ -92,3 +94,25 @@ def test_delaunay_traction_demo_small(shared_tmp):
         assert (run_dir / "displacement.png").exists()
         xdmf = (run_dir / "fields.xdmf").read_text()
         assert all(f'Name="{n}"' in xdmf for n in ("alpha", "delta_alpha", "alignment_direction"))
+
+
+def test_growth_shear_fit(shared_tmp):
+    """Growth networks (B = 0.2) fitted by Ef·Af alone: within 12 % of the fibrin target
+    from γ = 0.2 to 0.5 and softer than it at γ = 0.1 (floppy at small strain; the
+    curve's shape is the networks', Ef·Af only scales it)."""
+    scene = load_scene(GROWTH_SHEAR, {"output.directory": str(shared_tmp), "output.pictures": False})
+    result = fit_fiber_stiffness(scene, draws=1)
+    errors = dict(zip(result["target_strain"], result["relative_error"]))
+    assert all(abs(errors[g]) <= 0.12 for g in (0.2, 0.3, 0.4, 0.5))
+    assert -0.35 < errors[0.1] < 0
+    assert 10.0 < result["EfAf_nN"] < 40.0
+
+
+def test_growth_traction_demo_small(shared_tmp):
+    scene = load_scene(GROWTH_DEMO, {**DELAUNAY_FAST, "name": "growth_small", "output.directory": str(shared_tmp),
+                                     "output.pictures": False})
+    assert scene.fibers.EfAf == load_scene(GROWTH_SHEAR).fibers.EfAf and scene.fibers.B == 0.2
+    metrics = run_traction(scene, MPI.COMM_WORLD, progress=False)
+    assert metrics["converged"] and metrics["fa_displacement_mean_um"] > 0
+    assert 0 <= metrics["networks_regularised_last_fraction"] <= metrics["networks_regularised_max_fraction"] < 0.2
+    assert metrics["delta_alpha_top_elements_to_fa_end"] > 0

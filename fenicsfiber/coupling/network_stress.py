@@ -62,6 +62,7 @@ class NetworkStress:
         self._slots = self._P.function_space.dofmap.list[self.cells].ravel()
         self.failures = []
         self.last_report = None
+        self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
 
     # --- forms ---------------------------------------------------------------
     def forms(self, u, v, du):
@@ -103,6 +104,17 @@ class NetworkStress:
 
     def commit(self) -> None:
         self.model.commit()
+        report = self.last_report
+        self._regularised.append(0 if report is None else int(report.regularised.sum()))
+
+    def solver_summary(self) -> dict:
+        """Over the committed steps (all ranks): the largest fraction of networks that
+        were equilibrated only with the fallback tether, and that fraction at the last step."""
+        comm = self.domain.comm
+        counts = comm.allreduce(np.array(self._regularised or [0], np.int64), op=MPI.SUM)
+        points = comm.allreduce(self.model.points, op=MPI.SUM)
+        return {"networks_regularised_max_fraction": float(counts.max() / max(points, 1)),
+                "networks_regularised_last_fraction": float(counts[-1] / max(points, 1))}
 
     def rollback(self) -> None:
         self.model.rollback()

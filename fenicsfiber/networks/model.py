@@ -31,12 +31,17 @@ class SolverOptions:
     rtol: float = 1e-8  # × max |fiber force|
     atol: float = 1e-8  # × Ef·Af·max|E|: the fiber force scale, which vanishes with the strain E
     stress_rtol: float = 0.0  # also converged where a full Newton step would move τ by less (0: off)
+    tether: float = 0.0  # × Ef·Af: springs from interior nodes to F X (regularises floppy modes)
+    fallback_tether: float = 0.0  # × Ef·Af: the tether of a last retry, reported as regularised (0: none)
     max_iterations: int = 200
     predictor: bool = True  # warm start along dx/dF (affine ΔF·X before a sensitivity exists)
 
     def __post_init__(self):
         if not (self.rtol > 0 and self.atol > 0):
             raise ValueError(f"network solver tolerances must be > 0, got rtol={self.rtol}, atol={self.atol}")
+        for name in ("tether", "fallback_tether"):
+            if not (0.0 <= getattr(self, name) < 1.0):
+                raise ValueError(f"network solver {name} must be in [0, 1) (× Ef·Af), got {getattr(self, name)}")
         if not (0.0 <= self.stress_rtol < 1.0):
             raise ValueError(f"network solver stress_rtol must be in [0, 1), got {self.stress_rtol}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
@@ -51,7 +56,13 @@ class Report:
 
     @property
     def converged(self) -> np.ndarray:
-        return self.codes == 0
+        """Equilibrated, with or without the fallback tether."""
+        return (self.codes == 0) | (self.codes == 3)
+
+    @property
+    def regularised(self) -> np.ndarray:
+        """Equilibrated only with ``SolverOptions.fallback_tether``."""
+        return self.codes == 3
 
     @property
     def failures(self) -> list[tuple[int, float]]:
@@ -145,7 +156,7 @@ class NetworkModel:
             F, self.network_of_point, lib.node_ptr, lib.X, lib.node_dof, lib.fiber_ptr, lib.fibers, lib.L,
             lib.fiber_map, lib.dof_ptr, lib.colptr, lib.nnz_ptr, lib.rowidx, lib.rowptr, lib.rent_ptr,
             lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,
-            opt.stress_rtol, opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
+            opt.stress_rtol, opt.tether, opt.fallback_tether, opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
             self.has_sens, opt.predictor, tangent, tau, dtau, report.codes, report.iterations, report.residuals)
         bad = ~report.converged
         tau[bad] = np.nan

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 from mpi4py import MPI
 
 from fenicsfiber.analysis import paper

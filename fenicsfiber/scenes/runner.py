@@ -126,6 +126,7 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         metrics.update(traction_metrics(gel, problem.u, nodal, gauss, scene.loading.total_force))
         if scene.fibers is not None:
             metrics.update(microstructure()[0])
+            metrics.update(problem.material.solver_summary())
     profile = top_surface_profile(gel, problem.u) if (outputs.metrics or outputs.pictures) else None
     if outputs.pictures:
         from fenicsfiber.io.pictures import displacement_picture, profile_picture

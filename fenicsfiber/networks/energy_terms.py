@@ -1,0 +1,224 @@
+"""numba terms of the network energy: positions, fiber states, gradient and Hessian
+assembly, the fiber-wise energy change, the tether regularisation, the predicted
+stress change of a step.  Used by ``kernel``; no DOLFINx, no Python objects.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+GAUSS_S = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
+GAUSS_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
+
+@njit(cache=True)
+def positions(F, X, node_dof, x_int, pos):
+    for a in range(X.shape[0]):
+        d = node_dof[a]
+        if d < 0:
+            for i in range(3):
+                pos[a, i] = F[i, 0] * X[a, 0] + F[i, 1] * X[a, 1] + F[i, 2] * X[a, 2]
+        else:
+            for i in range(3):
+                pos[a, i] = x_int[d + i]
+
+
+@njit(cache=True)
+def fiber_state(pos, fibers, L, EfAf, B, f, out_n):
+    p, q = fibers[f, 0], fibers[f, 1]
+    l2 = 0.0
+    for i in range(3):
+        out_n[i] = pos[q, i] - pos[p, i]
+        l2 += out_n[i] ** 2
+    l = math.sqrt(l2)
+    for i in range(3):
+        out_n[i] /= l
+    lam = l / L[f]
+    ex = math.exp(0.5 * B * (lam * lam - 1.0))
+    T = EfAf / B * (ex - 1.0)
+    k = EfAf * lam * ex / L[f]
+    return l, T, k
+
+
+@njit(cache=True)
+def fiber_force(l, L, EfAf, B):
+    lam = l / L
+    return EfAf / B * math.expm1(0.5 * B * (lam * lam - 1.0))
+
+
+@njit(cache=True)
+def assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
+    """Interior gradient g, exact Hessian values and the positive semidefinite
+    modification without the compressed fibers' (negative) geometric stiffness;
+    returns max |T| over fibers."""
+    g[:] = 0.0
+    vals[:] = 0.0
+    vals_mod[:] = 0.0
+    n = np.empty(3)
+    tmax = 0.0
+    for f in range(fibers.shape[0]):
+        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        tmax = max(tmax, abs(T))
+        p, q = fibers[f, 0], fibers[f, 1]
+        dp, dq = node_dof[p], node_dof[q]
+        for i in range(3):
+            if dq >= 0:
+                g[dq + i] += T * n[i]
+            if dp >= 0:
+                g[dp + i] -= T * n[i]
+        if dp < 0 and dq < 0:
+            continue
+        geo = T / l
+        geo_mod = max(T, 0.0) / l
+        for block in range(4):
+            sign = 1.0 if block < 2 else -1.0
+            for r in range(3):
+                for c in range(3):
+                    at = fiber_map[f, 9 * block + 3 * r + c]
+                    if at >= 0:
+                        nn = n[r] * n[c]
+                        eye = 1.0 if r == c else 0.0
+                        vals[at] += sign * ((k - geo) * nn + geo * eye)
+                        vals_mod[at] += sign * ((k - geo_mod) * nn + geo_mod * eye)
+    return tmax
+
+
+@njit(cache=True)
+def add_tether(pos, X, node_dof, F, kt, g, vals, vals_mod, colptr):
+    """Springs of stiffness kt from each interior node to its affine position F X:
+    gradient and the diagonal of both Hessians (a regularisation of the floppy modes)."""
+    if kt == 0.0:
+        return
+    for a in range(X.shape[0]):
+        d = node_dof[a]
+        if d < 0:
+            continue
+        for i in range(3):
+            affine = F[i, 0] * X[a, 0] + F[i, 1] * X[a, 1] + F[i, 2] * X[a, 2]
+            g[d + i] += kt * (pos[a, i] - affine)
+            if vals.shape[0] > 0:
+                vals[colptr[d + i]] += kt
+                vals_mod[colptr[d + i]] += kt
+
+
+@njit(cache=True)
+def tether_energy_change(pos, step, X, node_dof, F, kt):
+    dU = 0.0
+    if kt == 0.0:
+        return dU
+    for a in range(X.shape[0]):
+        d = node_dof[a]
+        if d < 0:
+            continue
+        for i in range(3):
+            off = pos[a, i] - (F[i, 0] * X[a, 0] + F[i, 1] * X[a, 1] + F[i, 2] * X[a, 2])
+            dU += kt * step[d + i] * (off + 0.5 * step[d + i])
+    return dU
+
+
+@njit(cache=True)
+def residual_max(pos, fibers, L, EfAf, B, node_dof, g):
+    """max |interior force| at pos (g is scratch, left holding the forces)."""
+    g[:] = 0.0
+    n = np.empty(3)
+    for f in range(fibers.shape[0]):
+        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        dp, dq = node_dof[fibers[f, 0]], node_dof[fibers[f, 1]]
+        for i in range(3):
+            if dq >= 0:
+                g[dq + i] += T * n[i]
+            if dp >= 0:
+                g[dp + i] -= T * n[i]
+    r = 0.0
+    for i in range(len(g)):
+        r = max(r, abs(g[i]))
+    return r
+
+
+@njit(cache=True)
+def energy_change(pos, step, node_dof, fibers, L, EfAf, B):
+    """U(x + step) − U(x) summed fiber by fiber as ∫ T dl (3-point Gauss), so two large
+    totals never cancel, with each Δl taken from the step itself,
+    Δl = Δd·(2d + Δd)/(l₀ + l₁), not as l₁ − l₀; also Σ |ΔU_f| for a round-off check."""
+    dU = 0.0
+    size = 0.0
+    dd = np.empty(3)
+    for f in range(fibers.shape[0]):
+        p, q = fibers[f, 0], fibers[f, 1]
+        dp, dq = node_dof[p], node_dof[q]
+        l0sq = 0.0
+        num = 0.0
+        for i in range(3):
+            d = pos[q, i] - pos[p, i]
+            dd[i] = (step[dq + i] if dq >= 0 else 0.0) - (step[dp + i] if dp >= 0 else 0.0)
+            l0sq += d * d
+            num += dd[i] * (2.0 * d + dd[i])
+        l0 = math.sqrt(l0sq)
+        l1 = math.sqrt(max(l0sq + num, 0.0))
+        dl = num / (l0 + l1)
+        acc = 0.0
+        for s in range(3):
+            acc += GAUSS_W[s] * fiber_force(l0 + GAUSS_S[s] * dl, L[f], EfAf, B)
+        dU += dl * acc
+        size += abs(dl * acc)
+    return dU, size
+
+
+@njit(cache=True)
+def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
+    """‖δ(Σ_b x_b ⊗ f_b)‖ predicted by the linearised interior step, and ‖Σ_b x_b ⊗ f_b‖
+    (Frobenius; τ is these times 1/a²): how much the stress would still move."""
+    n = np.empty(3)
+    df = np.empty(3)
+    change = np.zeros((3, 3))
+    total = np.zeros((3, 3))
+    for f in range(fibers.shape[0]):
+        p, q = fibers[f, 0], fibers[f, 1]
+        dp, dq = node_dof[p], node_dof[q]
+        if dp >= 0 and dq >= 0:
+            continue
+        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        for b, sign in ((p, -1.0), (q, 1.0)):  # the sign convention of _stress_and_tangent
+            if node_dof[b] < 0:
+                for i in range(3):
+                    for j in range(3):
+                        total[i, j] += pos[b, i] * sign * T * n[j]
+        if dp < 0 and dq < 0:
+            continue
+        a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
+        da = node_dof[a]
+        geo = T / l
+        for r in range(3):
+            s = 0.0
+            for c in range(3):
+                s += ((k - geo) * n[r] * n[c] + (geo if r == c else 0.0)) * step[da + c]
+            df[r] = s
+        for i in range(3):
+            for j in range(3):
+                change[i, j] += pos[b, i] * df[j]
+    return math.sqrt(np.sum(change * change)), math.sqrt(np.sum(total * total))
+
+
+@njit(cache=True)
+def strain_size(F):
+    """max |E_ij|, E = (FᵀF − I)/2 (objective: zero for rigid rotations)."""
+    e = 0.0
+    for i in range(3):
+        for j in range(3):
+            c = 0.0
+            for k in range(3):
+                c += F[k, i] * F[k, j]
+            e = max(e, abs(0.5 * (c - (1.0 if i == j else 0.0))))
+    return e
+
+
+@njit(cache=True)
+def affine_increment(x_int, X, node_dof, F, F_last):
+    for a in range(X.shape[0]):
+        d = node_dof[a]
+        if d >= 0:
+            for i in range(3):
+                for j in range(3):
+                    x_int[d + i] += (F[i, j] - F_last[i, j]) * X[a, j]

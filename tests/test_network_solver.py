@@ -1,0 +1,112 @@
+"""The network solver's accuracy knobs (SolverOptions): strain-scaled absolute tolerance,
+the stress criterion, and the tether regularisation with its reported fallback."""
+
+import numpy as np
+import pytest
+
+from fenicsfiber.networks import FiberParameters
+from fenicsfiber.networks.library import generate
+from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
+
+TIGHT = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=2000)
+
+
+def fibers(B):
+    return FiberParameters(EfAf=1.0, B=B, volume_fraction=0.01, fiber_radius=0.05)
+
+
+@pytest.fixture(scope="module")
+def growth():
+    return CompiledLibrary(generate("growth", 4, seed=5)[0])
+
+
+@pytest.fixture(scope="module")
+def delaunay():
+    return CompiledLibrary(generate("delaunay", 2, seed=5)[0])
+
+
+def shear(gamma, n):
+    F = np.tile(np.eye(3), (n, 1, 1))
+    F[:, 0, 1] = gamma
+    return F
+
+
+def test_small_strain_stress_is_linear_down_to_tiny_strains(delaunay):
+    """The absolute tolerance scales with the strain, so τ/γ is the same modulus at
+    γ = 1e-8 as at 1e-5 (a fixed floor would accept the affine guess at tiny γ)."""
+    moduli = []
+    for gamma in (1e-8, 1e-6, 1e-5):
+        model = NetworkModel(delaunay, fibers(3.0), np.arange(2))
+        tau, _, _, report = model.evaluate(shear(gamma, 2))
+        assert report.iterations.min() >= 1  # the affine guess is not accepted
+        moduli.append(tau[:, 0, 1] / gamma)
+    assert np.allclose(moduli[0], moduli[2], rtol=1e-4) and np.allclose(moduli[1], moduli[2], rtol=1e-5)
+
+
+def test_stress_criterion_saves_steps_and_keeps_the_stress(growth):
+    """Floppy growth networks: stop once a Newton step would move τ by < 1e-6, not
+    after the near-mechanism residual has crept below the force tolerance."""
+    F = shear(0.1, 4)
+    steps = {}
+    for name, options in (("force", SolverOptions(max_iterations=2000)),
+                          ("stress", SolverOptions(stress_rtol=1e-6, max_iterations=2000))):
+        model = NetworkModel(growth, fibers(0.2), np.arange(4), options)
+        tau, _, _, report = model.evaluate(F)
+        # the stress is that of an equilibrium: re-solving tightly from there moves it by < 1e-4
+        tight = NetworkModel(growth, fibers(0.2), np.arange(4), TIGHT)
+        tight.x[:], tight.F_last[:] = model.x, model.F_last
+        tau_tight = tight.evaluate(F)[0]
+        assert np.abs(tau - tau_tight).max() <= 1e-4 * np.abs(tau_tight).max()
+        steps[name] = report.iterations.sum()
+    assert steps["stress"] < steps["force"]
+
+
+def test_tether_tangent_matches_finite_differences(growth):
+    model = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(tether=1e-2, rtol=1e-11, atol=1e-11,
+                                                                           max_iterations=2000))
+    F = shear(0.2, 4)
+    F[:, 1, 1] = 0.95
+    tau, _, dtau, report = model.evaluate(F, tangent=True)
+    model.commit()
+    h = 1e-6
+    fd = np.zeros_like(dtau)
+    for k in range(3):
+        for m in range(3):
+            pair = []
+            for sign in (1.0, -1.0):
+                Fp = F.copy()
+                Fp[:, k, m] += sign * h
+                pair.append(model.evaluate(Fp)[0])
+                model.rollback()
+            fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
+    assert np.abs(fd - dtau).max() <= 1e-5 * np.abs(dtau).max()
+
+
+def test_tether_changes_the_stress_little_at_finite_strain(growth):
+    F = shear(0.3, 4)
+    plain = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(max_iterations=2000)).evaluate(F)[0]
+    tethered = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(tether=1e-6, max_iterations=2000)).evaluate(F)[0]
+    assert np.abs(tethered - plain).max() <= 1e-3 * np.abs(plain).max()
+
+
+def test_fallback_tether_is_reported(growth):
+    """Networks the plain solver gives up on (cold, tiny random strains: the equilibrium
+    is not even unique there) are retried with the fallback tether and reported as
+    regularised, with the stress the tethered model gives."""
+    F = np.eye(3) + 1e-4 * np.random.default_rng(3).standard_normal((40, 3, 3))
+    points = np.arange(40) % 4
+    options = dict(max_iterations=20, predictor=False)
+    plain = NetworkModel(growth, fibers(0.2), points, SolverOptions(**options)).evaluate(F, raise_on_failure=False)[3]
+    assert plain.failures
+    tau, _, _, report = NetworkModel(growth, fibers(0.2), points, SolverOptions(fallback_tether=1e-2, **options)).evaluate(F)
+    r = report.regularised
+    assert r.any() and report.converged.all() and not r[plain.converged].any()
+    direct = NetworkModel(growth, fibers(0.2), points, SolverOptions(tether=1e-2, max_iterations=2000, predictor=False))
+    expected = direct.evaluate(F)[0]
+    assert np.allclose(tau[r], expected[r], rtol=1e-5, atol=1e-6 * np.abs(expected[r]).max())
+
+
+@pytest.mark.parametrize("field,value", [("tether", -1e-3), ("fallback_tether", 1.0), ("stress_rtol", 1.5)])
+def test_bad_solver_options(field, value):
+    with pytest.raises(ValueError, match=field):
+        SolverOptions(**{field: value})

@@ -40,8 +40,8 @@ def main(argv=None) -> int:
     compare.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of every scene")
     compare.add_argument("--rerun", action="store_true", help="run again even where a matching saved run exists")
     compare.add_argument("--quiet", action="store_true", help="no progress bar")
-    fit = sub.add_parser("fit", help="fit Ef·Af of a fiber-model shear scene to the shear target")
-    fit.add_argument("scene")
+    fit = sub.add_parser("fit", help="fit Ef·Af of fiber-model shear scenes to the shear target")
+    fit.add_argument("scenes", nargs="+", help="one or more shear scenes; with several, also one picture of all")
     fit.add_argument("--draws", type=int, default=3, help="network library draws (seeds) to average")
     fit.add_argument("--set", action="append", metavar="KEY=VALUE")
     networks = sub.add_parser("networks", help="fiber-network libraries").add_subparsers(dest="action", required=True)
@@ -67,12 +67,18 @@ def main(argv=None) -> int:
             scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
             run_comparison(scenes, args.thickness, reuse=not args.rerun, progress=not args.quiet)
             return 0
-        scene = load_scene(args.scene, _overrides(args.set))
         if args.command == "fit":
-            from fenicsfiber.scenes.fit import fit_fiber_stiffness
+            from fenicsfiber.scenes.fit import fit_fiber_stiffness, fit_picture
 
-            fit_fiber_stiffness(scene, args.draws)
-        elif args.command == "run":
+            scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
+            results = [fit_fiber_stiffness(scene, args.draws) for scene in scenes]
+            if len(results) > 1 and MPI.COMM_WORLD.rank == 0 and scenes[0].outputs.pictures:
+                path = scenes[0].output_dir / "shear_fit_all.png"
+                fit_picture(results, path)
+                print(f"wrote {path}")
+            return 0
+        scene = load_scene(args.scene, _overrides(args.set))
+        if args.command == "run":
             from fenicsfiber.scenes.runner import run_scene
 
             result = run_scene(scene, progress=not args.quiet)

@@ -47,3 +47,21 @@ def network_cache(tmp_path_factory):
     path = MPI.COMM_WORLD.bcast(str(tmp_path_factory.mktemp("networks")) if MPI.COMM_WORLD.rank == 0 else None)
     os.environ["FENICSFIBER_CACHE"] = path
     return Path(path)
+
+
+def central_difference(model, F, h, output=0):
+    """∂(model.evaluate(F)[output])/∂F by central differences of step h, each from the
+    committed state (rolled back after every evaluation): (points, 3, 3, 3, 3)."""
+    import numpy as np
+
+    fd = np.zeros(F.shape[:1] + (3, 3, 3, 3))
+    for k in range(3):
+        for m in range(3):
+            pair = []
+            for sign in (1.0, -1.0):
+                Fp = F.copy()
+                Fp[:, k, m] += sign * h
+                pair.append(model.evaluate(Fp, raise_on_failure=False)[output])
+                model.rollback()
+            fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
+    return fd

@@ -30,3 +30,14 @@ def test_cli_run_shear(tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.count("newton") == 2  # one summary line per load step
     assert (tmp_path / "yeoh_shear" / "shear_curve.csv").exists()
+
+
+def test_cli_compare_rejects_a_shear_scene_and_duplicate_names(tmp_path):
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    done = run_cli("compare", str(REPO / "demos" / "yeoh_shear.toml"), "--thickness", "10", cwd=tmp_path)
+    assert done.returncode == 2 and "focal_adhesion" in done.stderr
+    scene = str(REPO / "demos" / "continuum_sweep.toml")
+    done = run_cli("compare", scene, scene, cwd=tmp_path)
+    assert done.returncode == 2 and "names must differ" in done.stderr
+    assert not (tmp_path / "results").exists()

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from conftest import central_difference
 from fenicsfiber.networks import FiberParameters, Network
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.matrix import cauchy_tangent, first_piola, neo_hookean_kirchhoff
@@ -119,17 +120,7 @@ def test_equilibrium_symmetry_and_tangent(library, F_final):
     model = NetworkModel(lib, fibers, np.arange(3)[ok], TIGHT)  # replay the converged ones
     ramp(model, F_final, strict=False)
     dsigma = cauchy_tangent(tau, dtau, F)
-    h = 1e-5
-    fd = np.zeros_like(dsigma)
-    for k in range(3):
-        for m in range(3):
-            pair = []
-            for sign in (1.0, -1.0):
-                Fp = F.copy()
-                Fp[:, k, m] += sign * h
-                pair.append(model.evaluate(Fp, raise_on_failure=False)[1])
-                model.rollback()
-            fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
+    fd = central_difference(model, F, 1e-5, output=1)
     good = np.all(np.isfinite(fd), axis=(1, 2, 3, 4))
     assert good.sum() >= 2
     assert np.abs(fd[good] - dsigma[good]).max() <= 1e-5 * np.abs(dsigma[good]).max()

@@ -4,6 +4,7 @@ the stress criterion, and the tether regularisation with its reported fallback."
 import numpy as np
 import pytest
 
+from conftest import central_difference
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
@@ -68,17 +69,8 @@ def test_tether_tangent_matches_finite_differences(growth):
     F[:, 1, 1] = 0.95
     tau, _, dtau, report = model.evaluate(F, tangent=True)
     model.commit()
-    h = 1e-6
-    fd = np.zeros_like(dtau)
-    for k in range(3):
-        for m in range(3):
-            pair = []
-            for sign in (1.0, -1.0):
-                Fp = F.copy()
-                Fp[:, k, m] += sign * h
-                pair.append(model.evaluate(Fp)[0])
-                model.rollback()
-            fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
+    fd = central_difference(model, F, 1e-6)
+    assert report.converged.all() and np.isfinite(fd).all()
     assert np.abs(fd - dtau).max() <= 1e-5 * np.abs(dtau).max()
 
 
@@ -98,9 +90,19 @@ def test_fallback_tether_is_reported(growth):
     options = dict(max_iterations=20, predictor=False)
     plain = NetworkModel(growth, fibers(0.2), points, SolverOptions(**options)).evaluate(F, raise_on_failure=False)[3]
     assert plain.failures
-    tau, _, _, report = NetworkModel(growth, fibers(0.2), points, SolverOptions(fallback_tether=1e-2, **options)).evaluate(F)
+    model = NetworkModel(growth, fibers(0.2), points, SolverOptions(fallback_tether=1e-2, **options))
+    tau, _, _, report = model.evaluate(F)
     r = report.regularised
     assert r.any() and report.converged.all() and not r[plain.converged].any()
+    # once regularised, a point goes straight to the tether (kept by commit, restored by rollback)
+    assert np.array_equal(model.prefer_tether, r)
+    model.rollback()
+    assert not model.prefer_tether.any()
+    model.evaluate(F)
+    model.commit()
+    again = model.evaluate(F * (1 + 1e-6))[3]
+    assert again.regularised[r].all()  # no plain attempts first: only the tethered solve's steps
+    assert again.iterations[r].max() < np.percentile(report.iterations[r], 50)
     direct = NetworkModel(growth, fibers(0.2), points, SolverOptions(tether=1e-2, max_iterations=2000, predictor=False))
     expected = direct.evaluate(F)[0]
     assert np.allclose(tau[r], expected[r], rtol=1e-5, atol=1e-6 * np.abs(expected[r]).max())

@@ -167,6 +167,17 @@ def energy_change(pos, step, node_dof, fibers, L, EfAf, B):
 
 
 @njit(cache=True)
+def add_boundary_virial(x, node_dof, p, q, T, n, scale, out):
+    """out += scale·Σ_b x_b ⊗ (±T n) over the boundary ends b of fiber p → q (n its unit
+    direction): the fiber's share of τ = Σ_b x_b ⊗ f_b / a², tension positive."""
+    for b, sign in ((p, -1.0), (q, 1.0)):
+        if node_dof[b] < 0:
+            for i in range(3):
+                for j in range(3):
+                    out[i, j] += scale * x[b, i] * sign * T * n[j]
+
+
+@njit(cache=True)
 def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
     """‖δ(Σ_b x_b ⊗ f_b)‖ predicted by the linearised interior step, and ‖Σ_b x_b ⊗ f_b‖
     (Frobenius; τ is these times 1/a²): how much the stress would still move."""
@@ -180,11 +191,7 @@ def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
         if dp >= 0 and dq >= 0:
             continue
         l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
-        for b, sign in ((p, -1.0), (q, 1.0)):  # the sign convention of _stress_and_tangent
-            if node_dof[b] < 0:
-                for i in range(3):
-                    for j in range(3):
-                        total[i, j] += pos[b, i] * sign * T * n[j]
+        add_boundary_virial(pos, node_dof, p, q, T, n, 1.0, total)
         if dp < 0 and dq < 0:
             continue
         a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary

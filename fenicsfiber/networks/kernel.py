@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit, prange
 
 from fenicsfiber.networks.energy_terms import (
+    add_boundary_virial,
     add_tether,
     affine_increment,
     assemble,
@@ -213,12 +214,8 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
         if dp >= 0 and dq >= 0:
             continue
         l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
-        for a, sign in ((p, -1.0), (q, 1.0)):
-            if node_dof[a] < 0:
-                for i in range(3):
-                    for j in range(3):
-                        tau[i, j] += inv_a2 * pos[a, i] * sign * T * n[j]
-                        M[i, j] += X[a, i] * sign * T * n[j]
+        add_boundary_virial(pos, node_dof, p, q, T, n, inv_a2, tau)
+        add_boundary_virial(X, node_dof, p, q, T, n, 1.0, M)
         if need_z and (dp >= 0 or dq >= 0):
             geo = T / l
             for r in range(3):
@@ -306,6 +303,10 @@ SADDLE_SWITCH = 1e-2
 PREDICTOR_BOUND = 5.0
 
 
+#: The tethered last retry may take this many times max_iterations (weak springs
+#: still leave slow near-mechanisms; it runs for a few per cent of networks at most).
+FALLBACK_ITERATIONS = 4
+
 #: Sub-increments of the continuation fallback for a network that failed at F.
 SUBSTEPS = 4
 
@@ -330,7 +331,7 @@ def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_m
 def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map,
                    dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
                    rtol, atol, stress_rtol, tether, fallback_tether, max_it, x_state, x_ptr, sens_state, F_last,
-                   has_sens, predictor,
+                   has_sens, predictor, prefer_tether,
                    want_tangent, tau, dtau, codes, iterations, residuals):
     """All quadrature points in parallel; each has its own interior positions in x_state."""
     for qp in prange(F.shape[0]):
@@ -362,33 +363,40 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                 x_int[:] = x_start
         if not used_sensitivity:
             affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-        code, it, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                             tau[qp], dtau[qp], want_tangent)
-        if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
-            x_int[:] = x_start
-            affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-            code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                             tau[qp], dtau[qp], want_tangent)
-            it += it2
-        if code != CONVERGED:  # continuation: F_last → F in sub-increments from the last state
-            x_int[:] = x_start
-            F_sub = np.empty((3, 3))
-            F_prev = F_last[qp].copy()
-            for sub in range(1, SUBSTEPS + 1):
-                for i in range(3):
-                    for j in range(3):
-                        F_sub[i, j] = F_last[qp, i, j] + sub / SUBSTEPS * (F[qp, i, j] - F_last[qp, i, j])
-                affine_increment(x_int, Xk, dofs, F_sub, F_prev)
-                F_prev[:, :] = F_sub
-                last = want_tangent and sub == SUBSTEPS
-                code, it2, res = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                             tau[qp], dtau[qp], last)
+        code, it, res = NOT_CONVERGED, 0, np.inf
+        # a network that once needed the fallback tether goes straight to it (the plain
+        # attempts would fail again, at great cost)
+        plain = not (prefer_tether[qp] and fallback_tether > tether)
+        if plain:
+            code, it, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                    nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
+                                                 tau[qp], dtau[qp], want_tangent)
+            if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
+                x_int[:] = x_start
+                affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
+                code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                    nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
+                                                 tau[qp], dtau[qp], want_tangent)
                 it += it2
-                if code != CONVERGED:
-                    break
+            if code != CONVERGED and strain_size(F_last[qp]) > STRAIN_FLOOR:
+                # continuation: F_last → F in sub-increments from the last state (useless
+                # from the unstrained state: there the network problem is scale-invariant)
+                x_int[:] = x_start
+                F_sub = np.empty((3, 3))
+                F_prev = F_last[qp].copy()
+                for sub in range(1, SUBSTEPS + 1):
+                    for i in range(3):
+                        for j in range(3):
+                            F_sub[i, j] = F_last[qp, i, j] + sub / SUBSTEPS * (F[qp, i, j] - F_last[qp, i, j])
+                    affine_increment(x_int, Xk, dofs, F_sub, F_prev)
+                    F_prev[:, :] = F_sub
+                    last = want_tangent and sub == SUBSTEPS
+                    code, it2, res = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                    nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
+                                                 tau[qp], dtau[qp], last)
+                    it += it2
+                    if code != CONVERGED:
+                        break
         if code != CONVERGED and fallback_tether > tether:
             # last resort, reported as REGULARISED: weak springs from the interior nodes to
             # F X select one equilibrium where the floppy network has a continuum of them
@@ -396,7 +404,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
             x_int[:] = x_start
             affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
             code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, fallback_tether, max_it, x_int, predictor, sens,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, fallback_tether, FALLBACK_ITERATIONS * max_it, x_int, predictor, sens,
                                              tau[qp], dtau[qp], want_tangent)
             it += it2
             if code == CONVERGED:
@@ -404,6 +412,8 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
         if code != CONVERGED and code != REGULARISED:  # keep the last converged positions, not a failed iterate
             x_int[:] = x_start
         codes[qp], iterations[qp], residuals[qp] = code, it, res
+        if code == REGULARISED:
+            prefer_tether[qp] = True
         if code == CONVERGED or code == REGULARISED:
             F_last[qp] = F[qp]
             if predictor:

@@ -126,6 +126,10 @@ class NetworkModel:
         self.sens = np.zeros(9 * len(self.x)) if self.options.predictor else np.zeros(0)
         self.F_last = np.tile(np.eye(3), (len(assignment), 1, 1))
         self.has_sens = np.zeros(len(assignment), np.bool_)
+        # points that needed the fallback tether go straight to it from then on (a plain
+        # retry from a tethered state costs hundreds of steps per load step; the tether
+        # moves the stress by ~1e-6 of itself per 1e-6 of tether at finite strain)
+        self.prefer_tether = np.zeros(len(assignment), np.bool_)
         self.commit()
 
     @property
@@ -133,11 +137,13 @@ class NetworkModel:
         return len(self.network_of_point)
 
     def commit(self) -> None:
-        self._saved = (self.x.copy(), self.sens.copy(), self.F_last.copy(), self.has_sens.copy())
+        self._saved = (self.x.copy(), self.sens.copy(), self.F_last.copy(), self.has_sens.copy(),
+                       self.prefer_tether.copy())
 
     def rollback(self) -> None:
-        x, sens, F_last, has_sens = self._saved
+        x, sens, F_last, has_sens, prefer_tether = self._saved
         self.x[:], self.sens[:], self.F_last[:], self.has_sens[:] = x, sens, F_last, has_sens
+        self.prefer_tether[:] = prefer_tether
 
     def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True):
         """τ (points, 3, 3), σ, dτ/dF (points, 3, 3, 3, 3) or None, Report.
@@ -157,7 +163,7 @@ class NetworkModel:
             lib.fiber_map, lib.dof_ptr, lib.colptr, lib.nnz_ptr, lib.rowidx, lib.rowptr, lib.rent_ptr,
             lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,
             opt.stress_rtol, opt.tether, opt.fallback_tether, opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
-            self.has_sens, opt.predictor, tangent, tau, dtau, report.codes, report.iterations, report.residuals)
+            self.has_sens, opt.predictor, self.prefer_tether, tangent, tau, dtau, report.codes, report.iterations, report.residuals)
         bad = ~report.converged
         tau[bad] = np.nan
         if tangent:

@@ -68,16 +68,23 @@ def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD) -> dict:
         write_json(out / "fit.json", result)
         write_csv(out / "fit_curve.csv", [{"shear_strain": a, "shear_stress_Pa": b} for a, b in zip(g, tau)])
         if scene.outputs.pictures:
-            from fenicsfiber.io.pictures import curve_picture
-            from fenicsfiber.materials import Yeoh
-
-            gg = np.linspace(0, gamma_t.max(), 51)
-            curve_picture({f"{scene.model} (Ef·Af = {EfAf:.3g} nN)": (g, tau),
-                           "continuum (Yeoh, Table 1)": (gg, Yeoh().shear_stress(gg) * 1e3)},
-                          out / "fit.png", "shear strain γ", "shear stress τ (Pa)",
-                          "simple-shear fit (paper Fig. 2 analogue)", {"fibrin target": (gamma_t, tau_t)})
+            fit_picture([result], out / "fit.png")
         print(format_table(["γ", "target Pa", "fitted Pa", "rel. error"],
                            [[a, b, c, d] for a, b, c, d in zip(gamma_t, tau_t, fitted, relative)]))
         print(f"Ef·Af = {EfAf:.4g} nN (per draw {np.mean(values):.4g} ± {np.std(values):.2g}) over {draws} draw(s); "
               f"max relative error {np.abs(relative).max():.1%}")
     return result
+
+
+def fit_picture(results: list[dict], path) -> None:
+    """Paper Fig. 2 analogue: the fitted fiber-model curves and the Yeoh continuum
+    (Table 1) over the fibrin target."""
+    from fenicsfiber.io.pictures import curve_picture
+    from fenicsfiber.materials import Yeoh
+
+    gamma_t, tau_t = np.array(SHEAR_TARGET).T
+    gg = np.linspace(0, gamma_t.max(), 51)
+    curves = {f"{r['model']} (Ef·Af = {r['EfAf_nN']:.3g} nN)": (r["curve_strain"], r["curve_stress_Pa"]) for r in results}
+    curves["continuum (Yeoh, Table 1)"] = (gg, Yeoh().shear_stress(gg) * 1e3)
+    curve_picture(curves, path, "shear strain γ", "shear stress τ (Pa)", "simple-shear fit (paper Fig. 2 analogue)",
+                  {"fibrin target": (gamma_t, tau_t)})

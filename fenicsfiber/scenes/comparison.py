@@ -45,7 +45,10 @@ def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, progress: bool 
         if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
             saved = None
     saved = comm.bcast(saved, root=0)
-    return saved if saved is not None else run_traction(scene, comm, progress)
+    if saved is not None:
+        return saved
+    # rank 0's metrics on every rank (wall times differ per rank), as a reuse would give
+    return comm.bcast(run_traction(scene, comm, progress), root=0)
 
 
 def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = True,

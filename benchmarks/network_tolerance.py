@@ -94,7 +94,7 @@ def main():
             for case, gammas in (("ramp 0→0.3", RAMP), ("cold 1e-3", [1e-3]), ("cold 0.1", [0.1]),
                                  ("cold random 1e-4", None)):
                 row = run_path(lib, fibers, options, gammas, reference=TIGHT)
-                gammas = gammas or [None]
+                gammas = [None] if gammas is None else gammas
                 row.update(type=kind, case=case, rtol=rtol, stress_rtol=stress_rtol, fallback_tether=fallback,
                            max_iterations=options.max_iterations,
                            ms_per_network_solve=row["seconds"] / (len(gammas) * args.networks) * 1e3)

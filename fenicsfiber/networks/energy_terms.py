@@ -86,9 +86,18 @@ def assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
 
 
 @njit(cache=True)
-def add_tether(pos, X, node_dof, F, kt, g, vals, vals_mod, colptr):
-    """Springs of stiffness kt from each interior node to its affine position F X:
-    gradient and the diagonal of both Hessians (a regularisation of the floppy modes)."""
+def fiber_stiffness(k, T, l, n, out):
+    """out = ∂(T n)/∂x_end = (k − T/l) n ⊗ n + (T/l) I: the 3×3 block of one fiber."""
+    geo = T / l
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+
+
+@njit(cache=True)
+def add_tether_gradient(pos, X, node_dof, F, kt, g):
+    """g += kt (x − F X) at the interior nodes: springs of stiffness kt to the affine
+    positions (a regularisation of the floppy modes)."""
     if kt == 0.0:
         return
     for a in range(X.shape[0]):
@@ -98,9 +107,17 @@ def add_tether(pos, X, node_dof, F, kt, g, vals, vals_mod, colptr):
         for i in range(3):
             affine = F[i, 0] * X[a, 0] + F[i, 1] * X[a, 1] + F[i, 2] * X[a, 2]
             g[d + i] += kt * (pos[a, i] - affine)
-            if vals.shape[0] > 0:
-                vals[colptr[d + i]] += kt
-                vals_mod[colptr[d + i]] += kt
+
+
+@njit(cache=True)
+def add_tether(pos, X, node_dof, F, kt, g, vals, vals_mod, colptr):
+    """The tether's gradient and its kt on the diagonal of both Hessians."""
+    if kt == 0.0:
+        return
+    add_tether_gradient(pos, X, node_dof, F, kt, g)
+    for i in range(len(colptr) - 1):
+        vals[colptr[i]] += kt
+        vals_mod[colptr[i]] += kt
 
 
 @njit(cache=True)
@@ -119,8 +136,8 @@ def tether_energy_change(pos, step, X, node_dof, F, kt):
 
 
 @njit(cache=True)
-def residual_max(pos, fibers, L, EfAf, B, node_dof, g):
-    """max |interior force| at pos (g is scratch, left holding the forces)."""
+def residual_max(pos, X, F, kt, fibers, L, EfAf, B, node_dof, g):
+    """max |interior force| at pos, tether kt included (g is scratch, left holding the forces)."""
     g[:] = 0.0
     n = np.empty(3)
     for f in range(fibers.shape[0]):
@@ -131,6 +148,7 @@ def residual_max(pos, fibers, L, EfAf, B, node_dof, g):
                 g[dq + i] += T * n[i]
             if dp >= 0:
                 g[dp + i] -= T * n[i]
+    add_tether_gradient(pos, X, node_dof, F, kt, g)
     r = 0.0
     for i in range(len(g)):
         r = max(r, abs(g[i]))
@@ -183,6 +201,7 @@ def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
     (Frobenius; τ is these times 1/a²): how much the stress would still move."""
     n = np.empty(3)
     df = np.empty(3)
+    Kf = np.empty((3, 3))
     change = np.zeros((3, 3))
     total = np.zeros((3, 3))
     for f in range(fibers.shape[0]):
@@ -196,12 +215,9 @@ def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
             continue
         a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
         da = node_dof[a]
-        geo = T / l
+        fiber_stiffness(k, T, l, n, Kf)
         for r in range(3):
-            s = 0.0
-            for c in range(3):
-                s += ((k - geo) * n[r] * n[c] + (geo if r == c else 0.0)) * step[da + c]
-            df[r] = s
+            df[r] = Kf[r, 0] * step[da] + Kf[r, 1] * step[da + 1] + Kf[r, 2] * step[da + 2]
         for i in range(3):
             for j in range(3):
                 change[i, j] += pos[b, i] * df[j]

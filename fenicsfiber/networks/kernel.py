@@ -43,6 +43,7 @@ from fenicsfiber.networks.energy_terms import (
     assemble,
     energy_change,
     fiber_state,
+    fiber_stiffness,
     positions,
     residual_max,
     strain_size,
@@ -134,12 +135,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             for i in range(ndof):
                 x_try[i] = x_int[i] + step[i]
             positions(F, X, node_dof, x_try, trial)
-            r_try = residual_max(trial, fibers, L, EfAf, B, node_dof, work)
-            if kt != 0.0:
-                add_tether(trial, X, node_dof, F, kt, work, Lv[:0], Lv[:0], colptr)
-                r_try = 0.0
-                for i in range(ndof):
-                    r_try = max(r_try, abs(work[i]))
+            r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work)
             work[:] = 0.0
             if r_try <= 0.5 * res:  # False for NaN
                 x_int[:] = x_try
@@ -217,10 +213,7 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
         add_boundary_virial(pos, node_dof, p, q, T, n, inv_a2, tau)
         add_boundary_virial(X, node_dof, p, q, T, n, 1.0, M)
         if need_z and (dp >= 0 or dq >= 0):
-            geo = T / l
-            for r in range(3):
-                for c in range(3):
-                    Kf[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+            fiber_stiffness(k, T, l, n, Kf)
             a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
             da = node_dof[a]
             for r in range(3):
@@ -262,10 +255,7 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
         if node_dof[p] >= 0 and node_dof[q] >= 0:
             continue
         l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
-        geo = T / l
-        for r in range(3):
-            for c in range(3):
-                Kf[r, c] = (k - geo) * n[r] * n[c] + (geo if r == c else 0.0)
+        fiber_stiffness(k, T, l, n, Kf)
         for a, o in ((p, q), (q, p)):
             if node_dof[a] >= 0:
                 continue

@@ -113,6 +113,21 @@ def test_newton_converges_quadratically_on_traction_problem():
     problem.destroy()
 
 
+def test_extrapolated_start_gives_the_same_solution_in_fewer_iterations():
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 6.0)
+    solutions, iterations = [], []
+    for extrapolate in (False, True):
+        problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads,
+                                      {"petsc_options": {"snes_rtol": 1e-6, "snes_atol": 1e-8}})
+        history = solve_load_path(problem, steps=4, extrapolate=extrapolate)
+        solutions.append(problem.u.x.array.copy())
+        iterations.append(sum(r.iterations for r in history))
+        problem.destroy()
+    assert np.abs(solutions[1] - solutions[0]).max() <= 1e-7 * np.abs(solutions[0]).max()
+    assert iterations[1] <= iterations[0] - 2, iterations  # measured: 13 against 16
+
+
 class FakeProblem:
     """A load-controlled 'solver' that fails for increments above a threshold."""
 
@@ -133,8 +148,12 @@ class FakeProblem:
     def set_load(self, load):
         self.load_factor = load
 
+    def commit(self):
+        self.converged_at = self.load_factor
+
     def solve(self):
-        ok = self.load_factor - self.u.x.array[0] <= self.max_increment + 1e-12
+        # the increment from the last converged load, whatever the starting guess
+        ok = self.load_factor - self.converged_at <= self.max_increment + 1e-12
         if ok:
             self.u.x.array[:] = self.load_factor
         else:

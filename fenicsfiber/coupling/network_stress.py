@@ -14,6 +14,8 @@ usual with affine RVE boundaries (MODEL.md §3).
 
 from __future__ import annotations
 
+import logging
+
 import basix
 import basix.ufl
 import numpy as np
@@ -22,6 +24,8 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+
+_log = logging.getLogger(__name__)
 
 
 def network_assignment(original_cells: np.ndarray, points: int, library_size: int, seed: int = 0) -> np.ndarray:
@@ -81,13 +85,18 @@ class NetworkStress:
         from fenicsfiber.networks.matrix import first_piola, neo_hookean_kirchhoff
 
         F = self.deformation_gradient()
-        ok = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
-        if ok:
+        admissible = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
+        self.failures = []
+        if admissible:
             tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
             self.last_report = report
             self.failures = report.failures
-            ok = not self.failures
-        if self.domain.comm.allreduce(int(not ok), op=MPI.SUM):
+        inadmissible, failed = self.domain.comm.allreduce(
+            np.array([int(not admissible), len(self.failures)]), op=MPI.SUM)
+        if inadmissible or failed:
+            if self.domain.comm.rank == 0:  # why the step is about to be cut back
+                _log.warning("macro iterate rejected: %s", f"{failed} network(s) did not converge"
+                             if failed else "F non-finite or det F <= 0 at some Gauss point")
             return False
         if self.matrix is not None:
             tau_m, dtau_m = neo_hookean_kirchhoff(F, self.matrix.G, self.matrix.nu)

@@ -297,6 +297,10 @@ PREDICTOR_BOUND = 5.0
 #: still leave slow near-mechanisms; it runs for a few per cent of networks at most).
 FALLBACK_ITERATIONS = 4
 
+#: A tethered retry that fails is repeated this many times, the tether ten times stiffer
+#: each time (a failed network cuts the whole macro load step back).
+TETHER_ESCALATIONS = 2
+
 #: Sub-increments of the continuation fallback for a network that failed at F.
 SUBSTEPS = 4
 
@@ -387,18 +391,23 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                     it += it2
                     if code != CONVERGED:
                         break
-        if code != CONVERGED and fallback_tether > tether:
+        strength = fallback_tether
+        for _ in range(TETHER_ESCALATIONS + 1):
+            if code == CONVERGED or not fallback_tether > tether:
+                break
             # last resort, reported as REGULARISED: weak springs from the interior nodes to
             # F X select one equilibrium where the floppy network has a continuum of them
-            # (or creeps along near-mechanisms without end)
+            # (or creeps along near-mechanisms without end); ten times stiffer each retry
             x_int[:] = x_start
             affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
             code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, fallback_tether, FALLBACK_ITERATIONS * max_it, x_int, predictor, sens,
+                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, strength, FALLBACK_ITERATIONS * max_it, x_int, predictor, sens,
                                              tau[qp], dtau[qp], want_tangent)
             it += it2
+            strength *= 10.0
             if code == CONVERGED:
                 code = REGULARISED
+                break
         if code != CONVERGED and code != REGULARISED:  # keep the last converged positions, not a failed iterate
             x_int[:] = x_start
         codes[qp], iterations[qp], residuals[qp] = code, it, res

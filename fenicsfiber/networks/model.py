@@ -32,7 +32,7 @@ class SolverOptions:
     atol: float = 1e-8  # × Ef·Af·max|E|: the fiber force scale, which vanishes with the strain E
     stress_rtol: float = 0.0  # also converged where a full Newton step would move τ by less (0: off)
     tether: float = 0.0  # × Ef·Af: springs from interior nodes to F X (regularises floppy modes)
-    fallback_tether: float = 0.0  # × Ef·Af: the tether of a last retry, reported as regularised (0: none)
+    fallback_tether: float = 0.0  # × Ef·Af: the tether of the last retries (×10, ×100 if they fail), reported as regularised (0: none)
     max_iterations: int = 200
     predictor: bool = True  # warm start along dx/dF (affine ΔF·X before a sensitivity exists)
 

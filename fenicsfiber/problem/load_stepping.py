@@ -15,9 +15,15 @@ class LoadStepResult:
     cutbacks: int
 
 
-def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None) -> list[LoadStepResult]:
+def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
+                    extrapolate: bool = True) -> list[LoadStepResult]:
     """Ramp the load factor 0 → 1 in ``steps`` equal increments.
 
+    With ``extrapolate`` each Newton solve starts from the displacement linearly
+    extrapolated through the last two converged steps, u_n + (Δλ/Δλ_n)(u_n − u_{n−1}),
+    instead of from u_n: on a smooth load path that removes the O(Δλ) part of the
+    first residual, and with it about one Newton iteration per step (each of which
+    re-solves every quadrature-point network).
     A failed Newton solve restores the last converged displacement, halves the
     increment and retries, up to ``max_cutbacks`` halvings in a row; after a success
     the increment grows back towards the nominal one.  If it still fails, raises
@@ -27,10 +33,13 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None) ->
     nominal = 1.0 / steps
     increment, load, cuts = nominal, 0.0, 0
     saved = problem.u.x.array.copy()
+    previous, previous_increment = None, 0.0  # the converged step before ``saved``
     history = []
     while load < 1.0 - 1e-12:
         trial = min(load + increment, 1.0)
         problem.set_load(trial)
+        if extrapolate and previous is not None:
+            problem.u.x.array[:] = saved + ((trial - load) / previous_increment) * (saved - previous)
         converged, iterations, residual = problem.solve()
         if not converged:
             problem.u.x.array[:] = saved
@@ -47,6 +56,7 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None) ->
                 )
             increment *= 0.5
             continue
+        previous, previous_increment = saved, trial - load
         load, saved = trial, problem.u.x.array.copy()
         if hasattr(problem, "commit"):
             problem.commit()

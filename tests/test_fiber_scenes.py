@@ -116,3 +116,6 @@ def test_growth_traction_demo_small(shared_tmp):
     assert metrics["converged"] and metrics["fa_displacement_mean_um"] > 0
     assert 0 <= metrics["networks_regularised_last_fraction"] <= metrics["networks_regularised_max_fraction"] < 0.2
     assert metrics["delta_alpha_top_elements_to_fa_end"] > 0
+    # one network evaluation per residual: each solve's first one plus one per Newton iteration
+    assert metrics["network_evaluations"] >= metrics["newton_iterations"] + metrics["load_steps"]
+    assert (0 < metrics["time_network_kernel_s"] < metrics["time_stress_update_s"] < metrics["wall_time_s"])

@@ -15,6 +15,7 @@ usual with affine RVE boundaries (MODEL.md §3).
 from __future__ import annotations
 
 import logging
+import time
 
 import basix
 import basix.ufl
@@ -67,6 +68,8 @@ class NetworkStress:
         self.failures = []
         self.last_report = None
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
+        self._seconds = np.zeros(3)  # this rank's time in: F expression, network kernel, everything in update
+        self.evaluations = 0
 
     # --- forms ---------------------------------------------------------------
     def forms(self, u, v, du):
@@ -84,13 +87,17 @@ class NetworkStress:
         """Recompute P and dP/dF at the current u; False (on every rank) if any network failed."""
         from fenicsfiber.networks.matrix import first_piola, neo_hookean_kirchhoff
 
+        started = time.perf_counter()
         F = self.deformation_gradient()
+        evaluated = time.perf_counter()
         admissible = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
         self.failures = []
         if admissible:
             tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
             self.last_report = report
             self.failures = report.failures
+        self.evaluations += 1
+        self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
         inadmissible, failed = self.domain.comm.allreduce(
             np.array([int(not admissible), len(self.failures)]), op=MPI.SUM)
         if inadmissible or failed:
@@ -105,6 +112,7 @@ class NetworkStress:
         P, dP = first_piola(tau, dtau, F)
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
         self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
+        self._seconds[2] += time.perf_counter() - started
         return True
 
     def cauchy_gauss(self) -> np.ndarray:
@@ -118,12 +126,21 @@ class NetworkStress:
 
     def solver_summary(self) -> dict:
         """Over the committed steps (all ranks): the largest fraction of networks that
-        were equilibrated only with the fallback tether, and that fraction at the last step."""
+        were equilibrated only with the fallback tether, and that fraction at the last step;
+        the number of network evaluations (one per Newton iterate) and the seconds spent."""
         comm = self.domain.comm
         counts = comm.allreduce(np.array(self._regularised or [0], np.int64), op=MPI.SUM)
         points = comm.allreduce(self.model.points, op=MPI.SUM)
+        seconds = np.zeros(3)
+        comm.Allreduce(self._seconds, seconds, op=MPI.MAX)
         return {"networks_regularised_max_fraction": float(counts.max() / max(points, 1)),
-                "networks_regularised_last_fraction": float(counts[-1] / max(points, 1))}
+                "networks_regularised_last_fraction": float(counts[-1] / max(points, 1)),
+                # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
+                # assembly, the linear solves and output)
+                "network_evaluations": self.evaluations,
+                "time_deformation_gradient_s": float(seconds[0]),
+                "time_network_kernel_s": float(seconds[1]),
+                "time_stress_update_s": float(seconds[2])}
 
     def rollback(self) -> None:
         self.model.rollback()

@@ -148,8 +148,11 @@ def test_network_traction_same_on_one_and_two_ranks():
     assert abs(here - serial) <= 1e-8 * serial
 
 
-def test_network_failure_cuts_back_then_stops_with_last_state():
+def test_network_failure_cuts_back_then_stops_with_last_state(caplog):
     library = delaunay_library()
     with pytest.raises(ConvergenceError) as err:
         fa_displacement(MPI.COMM_WORLD, library, SolverOptions(max_iterations=1, predictor=False))
     assert err.value.last_converged_load == 0.0
+    if MPI.COMM_WORLD.rank == 0:  # each rejected iterate says why
+        rejected = [r.getMessage() for r in caplog.records if "macro iterate rejected" in r.getMessage()]
+        assert len(rejected) >= 3 and all("network(s) did not converge" in m for m in rejected)

@@ -34,12 +34,11 @@ permanent tether (it dominates the stress of floppy networks at small strain).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from fenicsfiber.networks.energy_terms import (
     add_boundary_virial,
     add_tether,
-    affine_increment,
     assemble,
     energy_change,
     fiber_state,
@@ -286,134 +285,3 @@ REUSE_STEP = 1e-8
 
 #: The exact indefinite Newton step is tried once max |residual| ≤ this × max |T|.
 SADDLE_SWITCH = 1e-2
-
-
-#: The sensitivity predictor is trusted while it moves no node by more than this many
-#: times the largest component of ΔF.
-PREDICTOR_BOUND = 5.0
-
-
-#: The tethered last retry may take this many times max_iterations (weak springs
-#: still leave slow near-mechanisms; it runs for a few per cent of networks at most).
-FALLBACK_ITERATIONS = 4
-
-#: A tethered retry that fails is repeated this many times, the tether ten times stiffer
-#: each time (a failed network cuts the whole macro load step back).
-TETHER_ESCALATIONS = 2
-
-#: Sub-increments of the continuation fallback for a network that failed at F.
-SUBSTEPS = 4
-
-
-@njit(cache=True)
-def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol,
-                     stress_rtol, tether, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
-    """solve_network on library network k, sliced out of the concatenated arrays."""
-    n0, n1 = node_ptr[k], node_ptr[k + 1]
-    f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
-    d0, d1 = dof_ptr[k], dof_ptr[k + 1]
-    z0, z1 = nnz_ptr[k], nnz_ptr[k + 1]
-    e0, e1 = rent_ptr[k], rent_ptr[k + 1]
-    return solve_network(Fq, X[n0:n1], node_dof[n0:n1], fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
-                         colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
-                         rowcol[e0:e1], rowoff[e0:e1], EfAf, B, inv_a2[k], rtol, atol, stress_rtol, tether, max_it,
-                         x_int, want_sensitivity, sens, tau, dtau, want_tangent)
-
-
-@njit(cache=True, parallel=True)
-def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map,
-                   dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
-                   rtol, atol, stress_rtol, tether, fallback_tether, max_it, x_state, x_ptr, sens_state, F_last,
-                   has_sens, predictor, prefer_tether,
-                   want_tangent, tau, dtau, codes, iterations, residuals):
-    """All quadrature points in parallel; each has its own interior positions in x_state."""
-    for qp in prange(F.shape[0]):
-        k = network_of_point[qp]
-        n0, n1 = node_ptr[k], node_ptr[k + 1]
-        ndof = dof_ptr[k + 1] - dof_ptr[k]
-        x_int = x_state[x_ptr[qp]:x_ptr[qp + 1]]
-        sens = sens_state[9 * x_ptr[qp]:9 * x_ptr[qp + 1]].reshape(ndof, 9) if predictor else np.zeros((0, 9))
-        Xk = X[n0:n1]
-        dofs = node_dof[n0:n1]
-        x_start = x_int.copy()
-        dF = (F[qp] - F_last[qp]).ravel()
-        used_sensitivity = False
-        if predictor and has_sens[qp]:
-            # first-order predictor along dx/dF, trusted only while it moves nodes by at
-            # most a few times the affine increment (near-floppy directions can blow up)
-            bound = 0.0
-            for c in range(9):
-                bound = max(bound, abs(dF[c]))
-            largest = 0.0
-            for i in range(ndof):
-                s = 0.0
-                for c in range(9):
-                    s += sens[i, c] * dF[c]
-                x_int[i] += s
-                largest = max(largest, abs(s))
-            used_sensitivity = largest <= PREDICTOR_BOUND * bound + 1e-12
-            if not used_sensitivity:
-                x_int[:] = x_start
-        if not used_sensitivity:
-            affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-        code, it, res = NOT_CONVERGED, 0, np.inf
-        # a network that once needed the fallback tether goes straight to it (the plain
-        # attempts would fail again, at great cost)
-        plain = not (prefer_tether[qp] and fallback_tether > tether)
-        if plain:
-            code, it, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                    nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                                 tau[qp], dtau[qp], want_tangent)
-            if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
-                x_int[:] = x_start
-                affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-                code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                    nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                                 tau[qp], dtau[qp], want_tangent)
-                it += it2
-            if code != CONVERGED and strain_size(F_last[qp]) > STRAIN_FLOOR:
-                # continuation: F_last → F in sub-increments from the last state (useless
-                # from the unstrained state: there the network problem is scale-invariant)
-                x_int[:] = x_start
-                F_sub = np.empty((3, 3))
-                F_prev = F_last[qp].copy()
-                for sub in range(1, SUBSTEPS + 1):
-                    for i in range(3):
-                        for j in range(3):
-                            F_sub[i, j] = F_last[qp, i, j] + sub / SUBSTEPS * (F[qp, i, j] - F_last[qp, i, j])
-                    affine_increment(x_int, Xk, dofs, F_sub, F_prev)
-                    F_prev[:, :] = F_sub
-                    last = want_tangent and sub == SUBSTEPS
-                    code, it2, res = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                    nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                                 tau[qp], dtau[qp], last)
-                    it += it2
-                    if code != CONVERGED:
-                        break
-        strength = fallback_tether
-        for _ in range(TETHER_ESCALATIONS + 1):
-            if code == CONVERGED or not fallback_tether > tether:
-                break
-            # last resort, reported as REGULARISED: weak springs from the interior nodes to
-            # F X select one equilibrium where the floppy network has a continuum of them
-            # (or creeps along near-mechanisms without end); ten times stiffer each retry
-            x_int[:] = x_start
-            affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-            code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
-                nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, strength, FALLBACK_ITERATIONS * max_it, x_int, predictor, sens,
-                                             tau[qp], dtau[qp], want_tangent)
-            it += it2
-            strength *= 10.0
-            if code == CONVERGED:
-                code = REGULARISED
-                break
-        if code != CONVERGED and code != REGULARISED:  # keep the last converged positions, not a failed iterate
-            x_int[:] = x_start
-        codes[qp], iterations[qp], residuals[qp] = code, it, res
-        if code == REGULARISED:
-            prefer_tether[qp] = True
-        if code == CONVERGED or code == REGULARISED:
-            F_last[qp] = F[qp]
-            if predictor:
-                has_sens[qp] = True

@@ -150,7 +150,7 @@ class NetworkModel:
 
         Points whose network did not converge get NaN stress; with ``raise_on_failure``
         a NetworkConvergenceError names them."""
-        from fenicsfiber.networks import kernel
+        from fenicsfiber.networks import batch
 
         F = validate_deformation(F, self.points)
         n = self.points
@@ -158,7 +158,7 @@ class NetworkModel:
         dtau = np.zeros((n, 81)) if tangent else np.zeros((n, 0))
         report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
         lib, opt = self.library, self.options
-        kernel.evaluate_batch(
+        batch.evaluate_batch(
             F, self.network_of_point, lib.node_ptr, lib.X, lib.node_dof, lib.fiber_ptr, lib.fibers, lib.L,
             lib.fiber_map, lib.dof_ptr, lib.colptr, lib.nnz_ptr, lib.rowidx, lib.rowptr, lib.rent_ptr,
             lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,

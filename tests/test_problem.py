@@ -154,6 +154,7 @@ class FakeProblem:
     def solve(self):
         # the increment from the last converged load, whatever the starting guess
         ok = self.load_factor - self.converged_at <= self.max_increment + 1e-12
+        ok = ok and (self.load_factor < 1.0 or getattr(self, "solve_at_full_load", True))
         if ok:
             self.u.x.array[:] = self.load_factor
         else:
@@ -175,6 +176,17 @@ def test_cutback_gives_up_with_last_converged_state():
         solve_load_path(problem, steps=2, max_cutbacks=2)
     assert err.value.last_converged_load == 0.0
     assert np.all(problem.u.x.array == 0.0)
+
+
+def test_a_load_that_always_fails_is_not_approached_forever():
+    """Failing at full load from every start: the increments after each success would
+    shrink without end; the floor nominal/2^max_cutbacks stops the run instead."""
+    problem = FakeProblem(max_increment=1.0)
+    problem.solve_at_full_load = False
+    with pytest.raises(ConvergenceError, match="cut-backs") as err:
+        solve_load_path(problem, steps=2, max_cutbacks=3)
+    assert 0.9 < err.value.last_converged_load < 1.0
+    assert problem.u.x.array[0] == err.value.last_converged_load
 
 
 def test_real_solver_failure_keeps_last_converged_state():

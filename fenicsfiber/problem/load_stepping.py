@@ -25,12 +25,15 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
     first residual, and with it about one Newton iteration per step (each of which
     re-solves every quadrature-point network).
     A failed Newton solve restores the last converged displacement, halves the
-    increment and retries, up to ``max_cutbacks`` halvings in a row; after a success
-    the increment grows back towards the nominal one.  If it still fails, raises
+    increment and retries, up to ``max_cutbacks`` halvings in a row and never below
+    nominal/2^max_cutbacks; after a success the increment grows back towards the
+    nominal one.  (Without that floor, a load that fails from every start would be
+    approached forever in ever smaller successful steps.)  If it still fails, raises
     ConvergenceError with the last converged state left in ``problem.u``.
     ``on_step(result)`` is called after each converged step.
     """
     nominal = 1.0 / steps
+    smallest = nominal * 0.5**max_cutbacks
     increment, load, cuts = nominal, 0.0, 0
     saved = problem.u.x.array.copy()
     previous, previous_increment = None, 0.0  # the converged step before ``saved``
@@ -47,10 +50,11 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
                 problem.rollback()
             problem.set_load(load)
             cuts += 1
-            if cuts > max_cutbacks:
+            if cuts > max_cutbacks or 0.5 * increment < smallest * (1.0 - 1e-9):
                 raise ConvergenceError(
                     f"Newton did not converge at load factor {trial:.6g} (residual {residual:.3e} "
-                    f"after {iterations} iterations) even after {max_cutbacks} cut-backs; "
+                    f"after {iterations} iterations) even after {cuts - 1} cut-backs in a row "
+                    f"(increment {increment:.3g}; at most {max_cutbacks} halvings of 1/{steps}); "
                     f"last converged load factor {load:.6g}",
                     last_converged_load=load,
                 )

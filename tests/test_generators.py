@@ -61,6 +61,17 @@ def test_clean_network_prunes_and_merges():
     assert len(net.nodes) == 2 and net.fibers.tolist() == [[0, 1]] and net.boundary.all()
 
 
+def test_bare_faces_counts_faces_without_a_boundary_node(library):
+    # one fiber from the −x face to the +x face: the four y and z faces are bare
+    nodes = np.array([[-0.5, 0.1, 0.0], [0.5, -0.1, 0.2]])
+    net = clean_network(nodes, np.array([[0, 1]]))
+    assert net.bare_faces() == 4
+    kind, networks = library
+    if kind == "growth":  # fibers grow until they reach a face: anchored on all six
+        assert statistics(networks)["bare_face_fraction"] == 0.0
+        assert all(n.bare_faces() == 0 for n in networks)
+
+
 def test_bad_generator_input():
     with pytest.raises(SceneError, match="network type"):
         generate("voronoi", 1, 0)

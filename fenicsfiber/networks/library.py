@@ -44,7 +44,9 @@ def generate_library(kind: str, count: int, seed: int, path: str | Path, **param
 
 def statistics(networks: list[Network]) -> dict:
     """The paper's statistics table for a library: (mean, SD) of fibers per network,
-    fiber length, total length, interior connectivity and sorted Ω eigenvalues."""
+    fiber length, total length, interior connectivity and sorted Ω eigenvalues; and the
+    fraction of networks with a cube face that holds no boundary node (not in the
+    paper's table: such a network is not anchored on that face)."""
     fibers = np.array([len(n.fibers) for n in networks])
     lengths = np.concatenate([n.lengths for n in networks])
     totals = np.array([n.total_length for n in networks])
@@ -55,6 +57,7 @@ def statistics(networks: list[Network]) -> dict:
         "networks": len(networks), "fibers": pair(fibers), "fiber_length": pair(lengths),
         "total_length": pair(totals), "connectivity": pair(connectivity),
         "eigenvalues": (tuple(eig.mean(axis=0).tolist()), tuple(eig.std(axis=0).tolist())),
+        "bare_face_fraction": float(np.mean([n.bare_faces() > 0 for n in networks])),
     }
 
 
@@ -70,6 +73,7 @@ def statistics_table(stats: dict, kind: str | None) -> str:
         paper = ref.get("eigenvalues", ((None,) * 3, (None,) * 3))
         rows.append([f"eigenvalue {i + 1}", stats["eigenvalues"][0][i], stats["eigenvalues"][1][i],
                      paper[0][i], paper[1][i]])
+    rows.append(["networks with a bare face", stats["bare_face_fraction"], None, None, None])
     return format_table(["property", "mean", "SD", "paper mean", "paper SD"], rows)
 
 

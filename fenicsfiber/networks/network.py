@@ -53,6 +53,13 @@ class Network:
     def interior(self) -> np.ndarray:
         return np.nonzero(~self.boundary)[0]
 
+    def bare_faces(self) -> int:
+        """Cube faces that hold no boundary node: the network is not anchored there,
+        so F reaches it only through the other faces."""
+        b = self.nodes[self.boundary]
+        return sum(not np.any(np.abs(b[:, axis] - side * 0.5) <= BOUNDARY_TOLERANCE)
+                   for axis in range(3) for side in (-1.0, 1.0))
+
     def connectivity(self) -> np.ndarray:
         """Fibers meeting at each interior crosslink."""
         degree = np.bincount(self.fibers.ravel(), minlength=len(self.nodes))

@@ -119,3 +119,17 @@ def test_growth_traction_demo_small(shared_tmp):
     # one network evaluation per residual: each solve's first one plus one per Newton iteration
     assert metrics["network_evaluations"] >= metrics["newton_iterations"] + metrics["load_steps"]
     assert (0 < metrics["time_network_kernel_s"] < metrics["time_stress_update_s"] < metrics["wall_time_s"])
+
+
+def test_generator_and_solver_defaults_are_part_of_the_fingerprint(monkeypatch):
+    """A changed default must not let a cached library or a saved run of the old
+    defaults be reused: the scene spells the defaults out."""
+    from fenicsfiber.networks.library import GENERATORS
+
+    scene = load_scene(DELAUNAY_DEMO)
+    defaults = GENERATORS["delaunay"][1]
+    assert scene.network.generator == defaults and scene.network.solver["max_iterations"] > 0
+    monkeypatch.setitem(defaults, "margin", defaults["margin"] + 0.05)
+    changed = load_scene(DELAUNAY_DEMO)
+    assert changed.network.generator["margin"] == defaults["margin"]
+    assert changed.fingerprint != scene.fingerprint

@@ -5,7 +5,7 @@ matrix term (type = "neo_hookean"), ``[fibers]`` Ef·Af (nN), B, volume_fraction
 fiber_radius (µm), and optionally ``[network]`` (library count and seed, placement
 seed, ``[network.solver]`` tolerances, ``[network.generator]`` parameters).
 Libraries are cached under $FENICSFIBER_CACHE (default ~/.cache/fenicsfiber) by a
-hash of their type, count, seed and generator parameters.
+hash of their type, count, seed and generator parameters (defaults included).
 """
 
 from __future__ import annotations
@@ -70,7 +70,11 @@ def parse_fiber_sections(model: str, raw: dict):
     unknown = set(spec.generator) - set(GENERATORS[model][1])
     if unknown:
         raise SceneError(f"network.generator: unknown key(s) {sorted(unknown)}; allowed: {sorted(GENERATORS[model][1])}")
-    return fibers, spec
+    # the defaults are spelled out, so that the library cache key and the scene
+    # fingerprint change when a default does (else a cached library or a saved run
+    # from the old defaults would be reused)
+    return fibers, dataclasses.replace(spec, solver=dataclasses.asdict(SolverOptions(**spec.solver)),
+                                       generator={**GENERATORS[model][1], **spec.generator})
 
 
 def cache_dir() -> Path:

@@ -153,6 +153,7 @@ def test_network_failure_cuts_back_then_stops_with_last_state(caplog):
     with pytest.raises(ConvergenceError) as err:
         fa_displacement(MPI.COMM_WORLD, library, SolverOptions(max_iterations=1, predictor=False))
     assert err.value.last_converged_load == 0.0
+    assert "residual was not finite" in str(err.value)  # not a misleading "residual 0"
     if MPI.COMM_WORLD.rank == 0:  # each rejected iterate says why
         rejected = [r.getMessage() for r in caplog.records if "macro iterate rejected" in r.getMessage()]
         assert len(rejected) >= 3 and all("network(s) did not converge" in m for m in rejected)

@@ -137,7 +137,7 @@ class HyperelasticProblem:
         with b.localForm() as b_local:
             b_local.set(0.0)
         if hasattr(self.material, "update") and not self.material.update():
-            b.set(np.nan)  # a network failed: SNES stops with DIVERGED_FNORM_NAN, the step is cut
+            b.set(np.nan)  # a network failed: SNES stops with DIVERGED_FUNCTION_NANORINF, the step is cut
             return
         fem_petsc.assemble_vector(b, self.residual_form)
         fem_petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], alpha=-1.0)
@@ -174,6 +174,8 @@ class HyperelasticProblem:
         self._snes.solve(None, self._x)
         reason = self._snes.getConvergedReason()
         norm = self._snes.getFunctionNorm()
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_NANORINF:
+            norm = float("nan")  # SNES keeps the last finite norm (0 before the first)
         finite = bool(np.isfinite(norm)) and bool(np.isfinite(self._x.norm()))
         self._set_state(self._x)
         return (reason > 0 and finite), self._snes.getIterationNumber(), float(norm)

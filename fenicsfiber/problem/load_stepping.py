@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from fenicsfiber.errors import ConvergenceError
 
 
@@ -51,9 +53,12 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
             problem.set_load(load)
             cuts += 1
             if cuts > max_cutbacks or 0.5 * increment < smallest * (1.0 - 1e-9):
+                why = (f"residual {residual:.3e} after {iterations} iterations" if np.isfinite(residual) else
+                       f"the residual was not finite after {iterations} iterations: a quadrature-point "
+                       f"material failed or F left det F > 0")
                 raise ConvergenceError(
-                    f"Newton did not converge at load factor {trial:.6g} (residual {residual:.3e} "
-                    f"after {iterations} iterations) even after {cuts - 1} cut-backs in a row "
+                    f"Newton did not converge at load factor {trial:.6g} ({why}) "
+                    f"even after {cuts - 1} cut-backs in a row "
                     f"(increment {increment:.3g}; at most {max_cutbacks} halvings of 1/{steps}); "
                     f"last converged load factor {load:.6g}",
                     last_converged_load=load,

@@ -155,3 +155,27 @@ def test_kernel_imports_no_dolfinx():
 
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=clean_env(), timeout=120)
     assert done.stdout.split() == ["False", "False"], done.stderr
+
+
+def test_numba_cache_follows_every_kernel_source(tmp_path):
+    """numba's cache checks only a function's own file: the package keys its cache
+    folder by all its sources, so editing kernel.py also recompiles batch.py's driver."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    import numba
+
+    import fenicsfiber.networks as networks
+
+    here = Path(networks.__file__).parent
+    assert numba.config.CACHE_DIR == os.environ["NUMBA_CACHE_DIR"]
+    if networks._numba_cache_chosen:
+        assert os.environ["NUMBA_CACHE_DIR"] == networks._numba_cache_dir(here)
+    copy = tmp_path / "networks"
+    shutil.copytree(here, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = networks._numba_cache_dir(copy)
+    assert before == networks._numba_cache_dir(here)
+    with open(copy / "kernel.py", "a") as f:
+        f.write("\n# an edit\n")
+    assert networks._numba_cache_dir(copy) != before

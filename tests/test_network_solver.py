@@ -133,3 +133,23 @@ def test_failed_tethered_retry_escalates_the_tether(growth):
     matches = np.array(matches)[:, report.regularised]
     assert matches.any(axis=0).all()  # each is one of the tethered equilibria
     assert matches[1:].any()  # measured: 17 of 40 needed 1e-2 and 1 needed 1e-1
+
+
+def test_limit_point_under_compression_is_passed_along_negative_curvature():
+    """A Delaunay network anchored on all faces buckles at stretch ~0.704 in uniaxial
+    compression.  There the modified-Hessian steps slide downhill in full steps for
+    ever (residual 6e-3 after 15 000 steps before the negative-curvature step); a step
+    along the exact Hessian's most negative curvature reaches the buckled equilibrium."""
+    networks, _ = generate("delaunay", 17, seed=2016, points=64.0, margin=0.05, spacing=0.2)
+    library = CompiledLibrary([networks[16]])
+    model = NetworkModel(library, FiberParameters(EfAf=8.21, B=3.0, volume_fraction=0.005, fiber_radius=0.05),
+                         np.arange(1))
+    steps = []
+    for s in np.arange(0.008, 0.4, 0.008):
+        F = np.eye(3)[None].copy()
+        F[0, 0, 0] = 1.0 - s
+        _, _, _, report = model.evaluate(F, tangent=True, raise_on_failure=False)
+        assert report.converged.all(), (1.0 - s, report.failures)
+        steps.append(report.iterations[0])
+        model.commit()
+    assert max(steps) <= 60  # measured: 20 at the limit point (was 610 and a failure)

@@ -10,6 +10,11 @@ energy U = Σ_f ∫ T dl is minimised by Newton's method with safeguards for flo
   except near an equilibrium (residual ≤ 1e-2 max |T|) that still has a few unstable
   (buckling) modes, where the exact indefinite Newton step is taken when it halves
   the residual (the modified Hessian converges only linearly there);
+- where the Hessian is indefinite and the modified steps stall (a cut-back line search,
+  or every 10th such step: past a limit point they slide downhill in full steps without
+  end), a step along the exact Hessian's direction of most negative curvature, from its
+  indefinite LDLᵀ factor, with an energy line search (buckled Delaunay networks under
+  compression: 20 steps instead of a failure after 15 000);
 - zero pivots of the LDLᵀ factor are dropped, so steps have no component along exact
   zero-energy modes, where the equilibrium is not unique;
 - an Armijo backtracking line search on the energy change, summed fiber by fiber as
@@ -49,7 +54,7 @@ from fenicsfiber.networks.energy_terms import (
     stress_change,
     tether_energy_change,
 )
-from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve
+from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve, solve_upper as _solve_upper
 
 
 #: Return codes of ``solve_network``; REGULARISED: converged only with the fallback tether.
@@ -118,6 +123,25 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             break
         Lv[:] = A
         exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
+        if not exact and it > 0 and (t <= STALLED_STEP or it % CURVATURE_EVERY == 0):
+            # the modified-Hessian steps are being cut back: at a limit point (buckling)
+            # they know nothing of the unstable direction, and crawl; step along the
+            # exact Hessian's direction of most negative curvature instead
+            Lv[:] = A
+            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+            if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
+                                        EfAf, B, step, x_try):
+                for i in range(ndof):
+                    x_try[i] = x_int[i] + step[i]
+                positions(F, X, node_dof, x_try, trial)
+                x_int[:] = x_try
+                pos[:] = trial
+                it += 1
+                t = 1.0
+                reusable = False
+                continue
+            Lv[:] = A
+            exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
         if not exact and res <= SADDLE_SWITCH * tmax:
             # near an equilibrium that still has a few unstable (buckling) modes, the
             # modified Hessian converges only linearly: try the exact, indefinite Newton
@@ -191,6 +215,54 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                         tau, dtau, sens, code == CONVERGED and want_tangent,
                         code == CONVERGED and want_sensitivity)
     return code, it, res
+
+
+@njit(cache=True)
+def _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L, EfAf, B,
+                             step, trial_step):
+    """With Lv = L̃ S L̃ᵀ the indefinite factorisation of the exact Hessian A: among the
+    negative pivots j, d = L̃⁻ᵀ e_j (dᵀ A d = −1) with the most negative Rayleigh quotient
+    −1/|d|², oriented downhill, and a step along it that lowers the energy by at least
+    1e-4 of the quadratic model's decrease.  True (and ``step``) if one was found."""
+    ndof = len(colptr) - 1
+    best = 0.0
+    count = 0
+    for j in range(ndof):
+        if signs[j] >= 0.0 or count >= CURVATURE_CANDIDATES:
+            continue
+        count += 1
+        trial_step[:] = 0.0
+        trial_step[j] = 1.0
+        _solve_upper(colptr, rowidx, Lv, signs, trial_step)
+        norm2 = 0.0
+        for i in range(ndof):
+            norm2 += trial_step[i] * trial_step[i]
+        if norm2 > 0.0 and 1.0 / norm2 > best:
+            best = 1.0 / norm2
+            step[:] = trial_step
+    if best == 0.0:
+        return False
+    largest = 0.0
+    slope = 0.0
+    for i in range(ndof):
+        largest = max(largest, abs(step[i]))
+        slope += g[i] * step[i]
+    scale = CURVATURE_STEP / largest * (-1.0 if slope > 0.0 else 1.0)
+    for i in range(ndof):
+        step[i] *= scale  # the largest node move is CURVATURE_STEP, downhill
+    slope *= scale
+    curvature = -scale * scale  # dᵀ A d of the scaled direction
+    a = 1.0
+    for _ in range(30):
+        for i in range(ndof):
+            trial_step[i] = a * step[i]
+        dU, _ = energy_change(pos, trial_step, node_dof, fibers, L, EfAf, B)
+        dU += tether_energy_change(pos, trial_step, X, node_dof, F, kt)
+        if np.isfinite(dU) and dU <= 1e-4 * (a * slope + 0.5 * a * a * curvature):
+            step[:] = trial_step
+            return True
+        a *= 0.5
+    return False
 
 
 @njit(cache=True)
@@ -285,3 +357,14 @@ REUSE_STEP = 1e-8
 
 #: The exact indefinite Newton step is tried once max |residual| ≤ this × max |T|.
 SADDLE_SWITCH = 1e-2
+
+#: A modified-Hessian line search cut back to this step or less (or every
+#: CURVATURE_EVERY-th step with an indefinite Hessian) means the network is stuck at a
+#: limit point: the next step follows negative curvature.
+STALLED_STEP = 0.125
+CURVATURE_EVERY = 10
+
+#: Negative pivots tried for the direction of most negative curvature, and the largest
+#: node move (nondimensional) of that step before its line search.
+CURVATURE_CANDIDATES = 16
+CURVATURE_STEP = 0.1

@@ -71,3 +71,18 @@ def solve(colptr, rowidx, vals, signs, b):
         for t in range(colptr[j] + 1, colptr[j + 1]):
             s -= vals[t] * b[rowidx[t]]
         b[j] = s / vals[colptr[j]]
+
+
+@njit(cache=True)
+def solve_upper(colptr, rowidx, vals, signs, b):
+    """b ← L̃⁻ᵀ b (dropped pivots giving zero components): with b = e_j for a negative
+    pivot j, d = L̃⁻ᵀ e_j has dᵀ A d = −1, a direction of negative curvature."""
+    ndof = len(colptr) - 1
+    for j in range(ndof - 1, -1, -1):
+        if signs[j] == 0.0:
+            b[j] = 0.0
+            continue
+        s = b[j]
+        for t in range(colptr[j] + 1, colptr[j + 1]):
+            s -= vals[t] * b[rowidx[t]]
+        b[j] = s / vals[colptr[j]]

@@ -63,7 +63,9 @@ def test_delaunay_shear_fit_within_ten_percent(shared_tmp, network_cache):
     scene = load_scene(SHEAR, {"output.directory": str(shared_tmp), "output.pictures": False})
     result = fit_fiber_stiffness(scene, draws=2)
     assert result["max_relative_error"] <= 0.10
-    assert 10.0 < result["EfAf_nN"] < 60.0 and result["EfAf_sd_nN"] < 0.2 * result["EfAf_nN"]
+    # the scene's documented Ef·Af is what the (3-draw) fit gives
+    assert abs(result["EfAf_nN"] - scene.fibers.EfAf) <= 0.2 * scene.fibers.EfAf
+    assert result["EfAf_sd_nN"] < 0.2 * result["EfAf_nN"]
     assert len(list((network_cache / "networks").glob("delaunay-*.npz"))) >= 2  # one cached library per draw
     if MPI.COMM_WORLD.rank == 0:
         saved = json.loads((shared_tmp / "delaunay_shear_fit" / "fit.json").read_text())

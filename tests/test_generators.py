@@ -24,10 +24,15 @@ def test_statistics_match_paper(library):
         # growth connectivity is exactly 3 in the paper; collapsing fibers shorter than
         # 0.02 (solver robustness) leaves ~4 % degree-4 crosslinks: within 2 %
         assert abs(ours[key][0] - mean) <= max(sd, 0.02 * mean), (key, ours[key], paper[key])
-    # Delaunay: a clipped Delaunay network of ~470 fibers is ~6 % short in total length
-    # (mean fiber length ~0.355, not 0.38): within 2 SD; growth within 1 SD.
+    # growth within 1 SD; Delaunay networks anchored on all six faces (below) have clipped
+    # stubs at the faces: mean fiber length ~0.30 and total ~140, a known 21 % short of
+    # the paper's 178 (generators.DELAUNAY_DEFAULTS), asserted to stay within 25 %
     mean, sd = paper["total_length"]
-    assert abs(ours["total_length"][0] - mean) <= (2 if kind == "delaunay" else 1) * sd
+    if kind == "delaunay":
+        assert 0.75 * mean <= ours["total_length"][0] < mean
+    else:
+        assert abs(ours["total_length"][0] - mean) <= sd
+    assert ours["bare_face_fraction"] == 0.0  # every network is anchored on every face
     for ours_eig, mean, sd in zip(ours["eigenvalues"][0], *paper["eigenvalues"]):
         assert abs(ours_eig - mean) <= sd
 
@@ -67,9 +72,15 @@ def test_bare_faces_counts_faces_without_a_boundary_node(library):
     net = clean_network(nodes, np.array([[0, 1]]))
     assert net.bare_faces() == 4
     kind, networks = library
-    if kind == "growth":  # fibers grow until they reach a face: anchored on all six
-        assert statistics(networks)["bare_face_fraction"] == 0.0
-        assert all(n.bare_faces() == 0 for n in networks)
+    assert all(n.bare_faces() == 0 for n in networks)
+
+
+def test_delaunay_draws_that_miss_a_face_are_drawn_again():
+    # at margin 0.01 most raw draws have a bare face (44 of 50 before this rule)
+    networks, _ = generate("delaunay", 3, seed=3, margin=0.01, points=73.0, spacing=0.18)
+    assert all(n.bare_faces() == 0 for n in networks)
+    with pytest.raises(ValueError, match="anchored on all six"):
+        generate("delaunay", 1, seed=3, margin=0.0005, points=20.0, spacing=0.1)
 
 
 def test_bad_generator_input():

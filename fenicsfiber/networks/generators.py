@@ -18,10 +18,14 @@ import numpy as np
 
 from fenicsfiber.networks.network import BOUNDARY_TOLERANCE, Network
 
-#: Defaults tuned against the paper's statistics table (tests/test_generators.py). The
-#: Delaunay total length comes out ~6 % short of the paper's when the fiber count matches:
-#: a clipped Delaunay network of ~470 fibers has a mean fiber length of ~0.355, not 0.38.
-DELAUNAY_DEFAULTS = {"points": 73.0, "margin": 0.01, "spacing": 0.18}
+#: Defaults tuned against the paper's statistics table (tests/test_generators.py).
+#: Delaunay: the box must be larger than the cube by a good part of a point spacing, or
+#: few points lie outside it and most networks have a face with no boundary node (at
+#: margin 0.01, 44 of 50): unanchored there, the network feels F only through its other
+#: faces.  Anchored on all faces, ~460 fibers have a mean length of ~0.30 (clipped stubs),
+#: so the total length is ~140 against the paper's 178 ± 6.5; count, connectivity and
+#: orientation match.
+DELAUNAY_DEFAULTS = {"points": 64.0, "margin": 0.05, "spacing": 0.2}
 GROWTH_DEFAULTS = {"seeds": 190, "capture_radius": 0.0225, "step": 0.01, "min_fiber_length": 0.02}
 
 
@@ -161,7 +165,21 @@ def delaunay_network(rng: np.random.Generator, points: float = DELAUNAY_DEFAULTS
                      spacing: float = DELAUNAY_DEFAULTS["spacing"]) -> Network:
     """Delaunay network of ``points`` points per unit volume in the box
     [−0.5 − margin, 0.5 + margin]³, no two closer than ``spacing`` (a hard-core process:
-    plain uniform points give too many short fibers for the paper's statistics)."""
+    plain uniform points give too many short fibers for the paper's statistics).
+    A draw with a cube face that holds no boundary node is drawn again."""
+    for _ in range(ANCHORING_DRAWS):
+        network = _delaunay_draw(rng, points, margin, spacing)
+        if len(network.fibers) and network.bare_faces() == 0:
+            return network
+    raise ValueError(f"no Delaunay network anchored on all six cube faces in {ANCHORING_DRAWS} draws "
+                     f"(points={points}, margin={margin}, spacing={spacing}): increase margin or points")
+
+
+#: Draws before delaunay_network gives up on a network anchored on every face.
+ANCHORING_DRAWS = 20
+
+
+def _delaunay_draw(rng, points, margin, spacing) -> Network:
     from scipy.spatial import Delaunay
 
     side = 1.0 + 2.0 * margin

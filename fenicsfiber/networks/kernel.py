@@ -124,9 +124,9 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         Lv[:] = A
         exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
         if not exact and it > 0 and (t <= STALLED_STEP or it % CURVATURE_EVERY == 0):
-            # the modified-Hessian steps are being cut back: at a limit point (buckling)
-            # they know nothing of the unstable direction, and crawl; step along the
-            # exact Hessian's direction of most negative curvature instead
+            # indefinite and cut back, or indefinite for CURVATURE_EVERY steps: past a limit
+            # point (buckling) the modified-Hessian steps know nothing of the unstable
+            # direction and crawl downhill; step along the most negative curvature instead
             Lv[:] = A
             _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
             if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,

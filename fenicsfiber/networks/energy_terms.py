@@ -156,10 +156,11 @@ def residual_max(pos, X, F, kt, fibers, L, EfAf, B, node_dof, g):
 
 
 @njit(cache=True)
-def energy_change(pos, step, node_dof, fibers, L, EfAf, B):
+def energy_change(pos, step, X, node_dof, fibers, L, EfAf, B, F, kt):
     """U(x + step) − U(x) summed fiber by fiber as ∫ T dl (3-point Gauss), so two large
     totals never cancel, with each Δl taken from the step itself,
-    Δl = Δd·(2d + Δd)/(l₀ + l₁), not as l₁ − l₀; also Σ |ΔU_f| for a round-off check."""
+    Δl = Δd·(2d + Δd)/(l₀ + l₁), not as l₁ − l₀; plus the tethers' (stiffness kt) change;
+    also Σ |ΔU_f| over the fibers for a round-off check."""
     dU = 0.0
     size = 0.0
     dd = np.empty(3)
@@ -181,6 +182,7 @@ def energy_change(pos, step, node_dof, fibers, L, EfAf, B):
             acc += GAUSS_W[s] * fiber_force(l0 + GAUSS_S[s] * dl, L[f], EfAf, B)
         dU += dl * acc
         size += abs(dl * acc)
+    dU += tether_energy_change(pos, step, X, node_dof, F, kt)
     return dU, size
 
 

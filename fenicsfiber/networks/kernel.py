@@ -52,7 +52,6 @@ from fenicsfiber.networks.energy_terms import (
     residual_max,
     strain_size,
     stress_change,
-    tether_energy_change,
 )
 from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve, solve_upper as _solve_upper
 
@@ -189,8 +188,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         for _ in range(40):
             for i in range(ndof):
                 x_try[i] = t * step[i]
-            dU, size = energy_change(pos, x_try, node_dof, fibers, L, EfAf, B)
-            dU += tether_energy_change(pos, x_try, X, node_dof, F, kt)
+            dU, size = energy_change(pos, x_try, X, node_dof, fibers, L, EfAf, B, F, kt)
             if np.isfinite(dU) and (dU <= 1e-4 * t * slope or (t == 1.0 and abs(dU) <= 1e-13 * size)):
                 break  # Armijo, or a full step whose energy change is below round-off
             t *= 0.5
@@ -256,8 +254,7 @@ def _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, nod
     for _ in range(30):
         for i in range(ndof):
             trial_step[i] = a * step[i]
-        dU, _ = energy_change(pos, trial_step, node_dof, fibers, L, EfAf, B)
-        dU += tether_energy_change(pos, trial_step, X, node_dof, F, kt)
+        dU, _ = energy_change(pos, trial_step, X, node_dof, fibers, L, EfAf, B, F, kt)
         if np.isfinite(dU) and dU <= 1e-4 * (a * slope + 0.5 * a * a * curvature):
             step[:] = trial_step
             return True

@@ -63,14 +63,7 @@ def solve(colptr, rowidx, vals, signs, b):
             b[rowidx[t]] -= vals[t] * b[j]
     for j in range(ndof):
         b[j] *= signs[j]
-    for j in range(ndof - 1, -1, -1):
-        if signs[j] == 0.0:
-            b[j] = 0.0
-            continue
-        s = b[j]
-        for t in range(colptr[j] + 1, colptr[j + 1]):
-            s -= vals[t] * b[rowidx[t]]
-        b[j] = s / vals[colptr[j]]
+    solve_upper(colptr, rowidx, vals, signs, b)
 
 
 @njit(cache=True)

@@ -27,6 +27,14 @@ def test_saturation_fit_recovers_parameters():
         fit_saturation([10.0], [1.0])
 
 
+def test_paper_displacement_rise_is_the_texts():
+    # §3.2: "7.1 % between the 50 µm and 200 µm gels for the growth network model, …
+    # only a 3.8 % increase for the Delaunay network model and no change for the continuum"
+    rises = [paper.displacement_rise(m) for m in ("growth", "delaunay", "continuum")]
+    assert [round(100 * r, 1) for r in rises] == [7.1, 3.8, 0.0]
+    assert paper.displacement_rise("growth", 50.0, 75.0) is None
+
+
 def test_paper_continuum_table_fits_as_model_md_says():
     # MODEL.md §5: Table 2's continuum means fit h_crit ≈ 2.6 µm, not the paper's 1.66.
     hs = [10, 30, 50, 200]

@@ -22,6 +22,7 @@ def scenes(directory):
 
 
 def test_comparison_table_ratios_and_reuse(shared_tmp, monkeypatch):
+    monkeypatch.setattr(comparison, "RISE_SPAN", (10.0, 5.0))  # the paper's is 50 → 200 µm
     summary = run_comparison(scenes(shared_tmp), [10.0, 5.0], progress=False)
     for name, model in (("continuum_small", "continuum"), ("delaunay_small", "delaunay")):
         entry = summary["models"][name]
@@ -32,6 +33,7 @@ def test_comparison_table_ratios_and_reuse(shared_tmp, monkeypatch):
         assert entry["runs"][1]["effective_stiffness_normalised"] == pytest.approx(u[0] / u[1], rel=1e-12)
         assert K[1] / K[0] == pytest.approx(u[0] / u[1], rel=1e-12)
         assert u[1] < u[0]  # a thinner gel on a rigid base is stiffer
+        assert entry["fa_displacement_rise"] == pytest.approx(u[1] / u[0] - 1, rel=1e-12)
         fit = entry["saturation_fit"]  # two points: the saturation curve passes through both
         assert fit["rms_residual_um"] < 1e-8 and fit["u_inf_um"] > max(r["top_displacement_max_um"] for r in entry["runs"])
     # the fiber model reports its microstructure columns, the continuum leaves them empty
@@ -42,6 +44,7 @@ def test_comparison_table_ratios_and_reuse(shared_tmp, monkeypatch):
         assert (out / "effective_stiffness.png").stat().st_size > 0
         table = (out / "comparison.md").read_text()
         assert f"{paper.table2('delaunay', 10)[0]:.4g}" in table and "u_inf" in table
+        assert "u_FA rise 10-5 %" in table
         assert json.loads((out / "comparison.json").read_text()) == json.loads(json.dumps(summary))
 
     # saved runs with the same physics are reused, not run again

@@ -43,6 +43,13 @@ def at_thickness(table: dict, model: str, thickness: float):
     return table.get(model, {}).get(int(thickness)) if float(thickness).is_integer() else None
 
 
+def displacement_rise(model: str, thin: float = 50.0, thick: float = 200.0):
+    """The paper's rise of the mean FA displacement from ``thin`` to ``thick`` (Table 2;
+    the text quotes 7.1 % growth, 3.8 % Delaunay, 0 continuum for 50 → 200 µm), or None."""
+    a, b = table2(model, thin), table2(model, thick)
+    return None if a is None or b is None else b[0] / a[0] - 1.0
+
+
 def stiffness_ratio(model: str, thickness: float):
     """The paper's K_eff(h)/K_eff(10) = ū(10)/ū(h) from Table 2 (MODEL.md §4), or None."""
     here, ref = table2(model, thickness), table2(model, 10.0)

@@ -36,6 +36,10 @@ COLUMNS = (
 )
 
 
+#: Thicknesses (µm) between which the paper quotes the rise of the FA displacement.
+RISE_SPAN = (50.0, 200.0)
+
+
 def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, progress: bool = True) -> dict:
     """The metrics of ``scene`` at its thickness: the saved ones if they match, else a run."""
     path = scene.output_dir / f"{scene.name}_h{scene.geometry.thickness:g}" / "metrics.json"
@@ -80,6 +84,9 @@ def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = 
         entry = {"model": scene.model, "runs": rows}
         if len(hs) >= 2:
             entry["saturation_fit"] = fit_saturation(hs, [r["top_displacement_max_um"] for r in rows])
+        if RISE_SPAN[0] in hs and RISE_SPAN[1] in hs:  # the paper's depth-sensing measure (§3.2)
+            u = {h: r["fa_displacement_mean_um"] for h, r in zip(hs, rows)}
+            entry["fa_displacement_rise"] = u[RISE_SPAN[1]] / u[RISE_SPAN[0]] - 1.0
         models[scene.name] = entry
     summary = {"models": models}
     if comm.rank == 0:
@@ -108,9 +115,13 @@ def comparison_table(summary: dict) -> str:
     for name, entry in summary["models"].items():
         if "saturation_fit" in entry:
             fit, ref = entry["saturation_fit"], paper.TABLE3.get(entry["model"])
-            fits.append([name, fit["u_inf_um"], fit["h_crit_um"], *(ref or (None, None))])
+            rise, paper_rise = entry.get("fa_displacement_rise"), paper.displacement_rise(entry["model"], *RISE_SPAN)
+            fits.append([name, fit["u_inf_um"], fit["h_crit_um"], *(ref or (None, None)),
+                         None if rise is None else 100 * rise, None if paper_rise is None else 100 * paper_rise])
     if fits:
-        text += "\n\n" + format_table(["scene", "u_inf um", "h_crit um", "paper u_inf", "paper h_crit"], fits)
+        span = f"u_FA rise {RISE_SPAN[0]:g}-{RISE_SPAN[1]:g} %"
+        text += "\n\n" + format_table(["scene", "u_inf um", "h_crit um", "paper u_inf", "paper h_crit",
+                                        span, "paper"], fits)
     return text
 
 

@@ -53,7 +53,8 @@ from fenicsfiber.networks.energy_terms import (
     strain_size,
     stress_change,
 )
-from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve, solve_upper as _solve_upper
+from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve, solve_columns as _solve_columns
+from fenicsfiber.networks.sparse_ldl import solve_upper as _solve_upper
 
 
 #: Return codes of ``solve_network``; REGULARISED: converged only with the fallback tether.
@@ -89,7 +90,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     A = np.empty(nnz)
     A_mod = np.empty(nnz)
     Lv = np.empty(nnz)
-    work = np.zeros(ndof)
+    work = np.zeros(3 * ndof)  # factorisation scratch, kept zero
     signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
@@ -157,7 +158,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             for i in range(ndof):
                 x_try[i] = x_int[i] + step[i]
             positions(F, X, node_dof, x_try, trial)
-            r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work)
+            r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work[:ndof])
             work[:] = 0.0
             if r_try <= 0.5 * res:  # False for NaN
                 x_int[:] = x_try
@@ -298,13 +299,7 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
                     for ll in range(3):
                         R[d + r, 3 * r + ll] += kt * X[a, ll]
     Z = R  # solved in place: Z = K⁻¹ R = dx_int/dF
-    col = np.empty(ndof)
-    for c in range(9):
-        for i in range(ndof):
-            col[i] = Z[i, c]
-        _solve(colptr, rowidx, Lv, signs, col)
-        for i in range(ndof):
-            Z[i, c] = col[i]
+    _solve_columns(colptr, rowidx, Lv, signs, Z)
     if want_sensitivity:
         for i in range(ndof):
             for c in range(9):

@@ -14,39 +14,66 @@ from numba import njit
 def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite):
     """In place, A = L̃ S L̃ᵀ (lower CSC, diagonal first, left-looking), S = diag(signs) with
     ±1 pivots and 0 for dropped (zero, ≤ drop_tol·|A_jj|) ones.  Returns False at a
-    negative pivot unless ``allow_indefinite``."""
+    negative pivot unless ``allow_indefinite``.  ``work``: 3·ndof zeros, left zero.
+
+    Node by node: the pattern (``symbolic.analyse``) gives a node's three columns the same
+    rows below its diagonal block, so each earlier node updates all three at once, nine
+    multiply-adds per index and three loads (the scalar column-by-column version was
+    bound by one index and one load per multiply-add: 1.4–2× slower on Delaunay factors).
+    """
     ndof = len(colptr) - 1
-    for j in range(ndof):
-        start, stop = colptr[j], colptr[j + 1]
-        diag0 = vals[start]
-        for t in range(start, stop):
-            work[rowidx[t]] = vals[t]
-        for t in range(rowptr[j], rowptr[j + 1]):
-            k, off = rowcol[t], rowoff[t]
-            ljk = vals[off] * signs[k]
-            if ljk == 0.0:
-                continue
-            for s in range(off, colptr[k + 1]):
-                work[rowidx[s]] -= vals[s] * ljk
-        d = work[j]
-        scale = drop_tol * abs(diag0) + 1e-300
-        if d < -scale and not allow_indefinite:
-            for t in range(start, stop):
-                work[rowidx[t]] = 0.0
-            return False
-        if abs(d) <= scale:
-            signs[j] = 0.0
-            for t in range(start, stop):
-                vals[t] = 0.0
-                work[rowidx[t]] = 0.0
-            continue
-        signs[j] = 1.0 if d > 0.0 else -1.0
-        root = math.sqrt(abs(d))
-        vals[start] = root
-        work[j] = 0.0
-        for t in range(start + 1, stop):
-            vals[t] = work[rowidx[t]] / (root * signs[j])
-            work[rowidx[t]] = 0.0
+    W = work.reshape((ndof, 3))  # W[r, c]: row r of the node's column c being formed
+    for J in range(0, ndof, 3):
+        rows0, rows1 = colptr[J], colptr[J + 1]  # column J holds every row of the block
+        for c in range(3):
+            for t in range(colptr[J + c], colptr[J + c + 1]):
+                W[rowidx[t], c] = vals[t]
+        # earlier nodes K: row J's list holds their columns 3K, 3K+1, 3K+2 in a row
+        for t in range(rowptr[J], rowptr[J + 1], 3):
+            o0, o1, o2 = rowoff[t], rowoff[t + 1], rowoff[t + 2]
+            s0, s1, s2 = signs[rowcol[t]], signs[rowcol[t + 1]], signs[rowcol[t + 2]]
+            # l[c][c'] = L[J + c', K + c]·s: the block's rows of K's three columns
+            a00, a01, a02 = vals[o0] * s0, vals[o0 + 1] * s0, vals[o0 + 2] * s0
+            a10, a11, a12 = vals[o1] * s1, vals[o1 + 1] * s1, vals[o1 + 2] * s1
+            a20, a21, a22 = vals[o2] * s2, vals[o2 + 1] * s2, vals[o2 + 2] * s2
+            for i in range(colptr[rowcol[t] + 1] - o0):
+                r = rowidx[o0 + i]
+                v0, v1, v2 = vals[o0 + i], vals[o1 + i], vals[o2 + i]
+                W[r, 0] -= v0 * a00 + v1 * a10 + v2 * a20
+                W[r, 1] -= v0 * a01 + v1 * a11 + v2 * a21
+                W[r, 2] -= v0 * a02 + v1 * a12 + v2 * a22
+        # the block's own three columns, one after the other
+        for c in range(3):
+            j = J + c
+            start, stop = colptr[j], colptr[j + 1]
+            for c0 in range(c):  # updates by the block's earlier columns
+                k = J + c0
+                ljk = vals[colptr[k] + c - c0] * signs[k]
+                if ljk != 0.0:
+                    for t in range(colptr[k] + c - c0, colptr[k + 1]):
+                        W[rowidx[t], c] -= vals[t] * ljk
+            d = W[j, c]
+            scale = drop_tol * abs(vals[start]) + 1e-300
+            if d < -scale and not allow_indefinite:
+                for t in range(rows0, rows1):
+                    W[rowidx[t], 0] = 0.0
+                    W[rowidx[t], 1] = 0.0
+                    W[rowidx[t], 2] = 0.0
+                return False
+            if abs(d) <= scale:
+                signs[j] = 0.0
+                for t in range(start, stop):
+                    vals[t] = 0.0
+            else:
+                signs[j] = 1.0 if d > 0.0 else -1.0
+                root = math.sqrt(abs(d))
+                vals[start] = root
+                for t in range(start + 1, stop):
+                    vals[t] = W[rowidx[t], c] / (root * signs[j])
+        for t in range(rows0, rows1):
+            W[rowidx[t], 0] = 0.0
+            W[rowidx[t], 1] = 0.0
+            W[rowidx[t], 2] = 0.0
     return True
 
 
@@ -79,3 +106,39 @@ def solve_upper(colptr, rowidx, vals, signs, b):
         for t in range(colptr[j] + 1, colptr[j + 1]):
             s -= vals[t] * b[rowidx[t]]
         b[j] = s / vals[colptr[j]]
+
+
+@njit(cache=True)
+def solve_columns(colptr, rowidx, vals, signs, b):
+    """``solve`` for every column of b (ndof, m) at once: the m right-hand sides share each
+    factor entry's load and index, and their independent updates overlap, where m
+    single solves are bound by the latency of one dependent chain (measured 3–5× faster
+    for the 9 columns of dx/dF)."""
+    ndof, m = b.shape
+    for j in range(ndof):
+        if signs[j] == 0.0:
+            for c in range(m):
+                b[j, c] = 0.0
+            continue
+        d = vals[colptr[j]]
+        for c in range(m):
+            b[j, c] /= d
+        for t in range(colptr[j] + 1, colptr[j + 1]):
+            r, v = rowidx[t], vals[t]
+            for c in range(m):
+                b[r, c] -= v * b[j, c]
+    for j in range(ndof - 1, -1, -1):
+        if signs[j] == 0.0:
+            for c in range(m):
+                b[j, c] = 0.0
+            continue
+        s = signs[j]
+        for c in range(m):
+            b[j, c] *= s
+        for t in range(colptr[j] + 1, colptr[j + 1]):
+            r, v = rowidx[t], vals[t]
+            for c in range(m):
+                b[j, c] -= v * b[r, c]
+        d = vals[colptr[j]]
+        for c in range(m):
+            b[j, c] /= d

@@ -1,0 +1,109 @@
+"""Sparse LDLᵀ of network Hessians against dense numpy: solves, minimum-norm zero modes,
+negative curvature, and the multi-column solve against the single one."""
+
+import numpy as np
+import pytest
+
+from fenicsfiber.networks.library import generate
+from fenicsfiber.networks.sparse_ldl import factorise, solve, solve_columns, solve_upper
+from fenicsfiber.networks.symbolic import analyse
+
+
+@pytest.fixture(scope="module")
+def pattern():
+    network = generate("delaunay", 1, 7)[0][0]
+    return analyse(network)
+
+
+def dense(pattern, vals):
+    n = pattern.ndof
+    A = np.zeros((n, n))
+    for j in range(n):
+        for t in range(pattern.colptr[j], pattern.colptr[j + 1]):
+            A[pattern.rowidx[t], j] = vals[t]
+    return A + np.tril(A, -1).T
+
+
+def matrix_on_pattern(pattern, rng, shift):
+    """Symmetric values on the factor's pattern (fill included), diagonal shifted."""
+    vals = rng.standard_normal(len(pattern.rowidx))
+    for j in range(pattern.ndof):
+        vals[pattern.colptr[j]] = shift + abs(vals[pattern.colptr[j]])
+    return vals
+
+
+def factor(pattern, vals, allow_indefinite):
+    L = vals.copy()
+    signs = np.zeros(pattern.ndof)
+    ok = factorise(pattern.colptr, pattern.rowidx, pattern.rowptr, pattern.rowcol, pattern.rowoff, L,
+                   np.zeros(3 * pattern.ndof), signs, 1e-11, allow_indefinite)
+    return ok, L, signs
+
+
+def test_positive_definite_solve_matches_dense(pattern):
+    rng = np.random.default_rng(0)
+    vals = matrix_on_pattern(pattern, rng, shift=80.0)
+    A = dense(pattern, vals)
+    assert np.linalg.eigvalsh(A).min() > 0
+    ok, L, signs = factor(pattern, vals, False)
+    assert ok and np.all(signs == 1.0)
+    b = rng.standard_normal(pattern.ndof)
+    x = b.copy()
+    solve(pattern.colptr, pattern.rowidx, L, signs, x)
+    assert np.allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+
+
+def test_indefinite_factor_solves_and_gives_negative_curvature(pattern):
+    rng = np.random.default_rng(1)
+    vals = matrix_on_pattern(pattern, rng, shift=2.0)
+    A = dense(pattern, vals)
+    assert np.linalg.eigvalsh(A).min() < 0
+    ok, _, _ = factor(pattern, vals, False)
+    assert not ok  # refused without allow_indefinite
+    ok, L, signs = factor(pattern, vals, True)
+    assert ok and np.any(signs < 0)
+    b = rng.standard_normal(pattern.ndof)
+    x = b.copy()
+    solve(pattern.colptr, pattern.rowidx, L, signs, x)
+    assert np.allclose(A @ x, b, rtol=1e-8, atol=1e-8)
+    j = int(np.flatnonzero(signs < 0)[0])
+    d = np.zeros(pattern.ndof)
+    d[j] = 1.0
+    solve_upper(pattern.colptr, pattern.rowidx, L, signs, d)
+    assert d @ A @ d == pytest.approx(-1.0, rel=1e-8)
+
+
+def test_zero_mode_is_left_out_of_the_solve(pattern):
+    # a rank-deficient PSD matrix: the dropped pivot gives a zero component there
+    rng = np.random.default_rng(2)
+    vals = matrix_on_pattern(pattern, rng, shift=80.0)
+    A = dense(pattern, vals)
+    # zero the first column and row of the elimination order: an exact zero-energy dof
+    for j in range(pattern.ndof):
+        for t in range(pattern.colptr[j], pattern.colptr[j + 1]):
+            if j == 0 or pattern.rowidx[t] == 0:
+                vals[t] = 0.0
+    A = dense(pattern, vals)
+    ok, L, signs = factor(pattern, vals, False)
+    assert ok and signs[0] == 0.0 and np.all(signs[1:] == 1.0)
+    b = rng.standard_normal(pattern.ndof)
+    x = b.copy()
+    solve(pattern.colptr, pattern.rowidx, L, signs, x)
+    assert x[0] == 0.0
+    assert np.allclose(x, np.linalg.pinv(A) @ b, rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("shift", [80.0, 2.0])
+def test_solve_columns_equals_column_by_column(pattern, shift):
+    rng = np.random.default_rng(3)
+    vals = matrix_on_pattern(pattern, rng, shift)
+    ok, L, signs = factor(pattern, vals, True)
+    signs[5] = 0.0  # a dropped pivot, as a floppy mode gives
+    B = rng.standard_normal((pattern.ndof, 9))
+    expected = B.copy()
+    for c in range(9):
+        column = expected[:, c].copy()
+        solve(pattern.colptr, pattern.rowidx, L, signs, column)
+        expected[:, c] = column
+    solve_columns(pattern.colptr, pattern.rowidx, L, signs, B)
+    assert np.allclose(B, expected, rtol=1e-13, atol=1e-13)

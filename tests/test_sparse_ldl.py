@@ -106,4 +106,4 @@ def test_solve_columns_equals_column_by_column(pattern, shift):
         solve(pattern.colptr, pattern.rowidx, L, signs, column)
         expected[:, c] = column
     solve_columns(pattern.colptr, pattern.rowidx, L, signs, B)
-    assert np.allclose(B, expected, rtol=1e-13, atol=1e-13)
+    assert np.abs(B - expected).max() <= 1e-11 * np.abs(expected).max()

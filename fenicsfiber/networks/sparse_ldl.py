@@ -79,15 +79,20 @@ def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_to
 
 @njit(cache=True)
 def solve(colptr, rowidx, vals, signs, b):
-    """b ← (L̃ S L̃ᵀ)⁺ b, dropped pivots giving zero components (minimum-norm along them)."""
+    """b ← (L̃ S L̃ᵀ)⁺ b, dropped pivots giving zero components (minimum-norm along them).
+
+    Node by node, like ``factorise``: a node's three columns share their rows below the
+    diagonal block, so one pass over those rows serves all three (forward: one scatter of
+    three products; backward: three independent sums instead of one dependent chain)."""
     ndof = len(colptr) - 1
-    for j in range(ndof):
-        if signs[j] == 0.0:
-            b[j] = 0.0
-            continue
-        b[j] /= vals[colptr[j]]
-        for t in range(colptr[j] + 1, colptr[j + 1]):
-            b[rowidx[t]] -= vals[t] * b[j]
+    for J in range(0, ndof, 3):
+        c0, c1, c2 = colptr[J], colptr[J + 1], colptr[J + 2]
+        b0 = 0.0 if signs[J] == 0.0 else b[J] / vals[c0]
+        b1 = 0.0 if signs[J + 1] == 0.0 else (b[J + 1] - vals[c0 + 1] * b0) / vals[c1]
+        b2 = 0.0 if signs[J + 2] == 0.0 else (b[J + 2] - vals[c0 + 2] * b0 - vals[c1 + 1] * b1) / vals[c2]
+        b[J], b[J + 1], b[J + 2] = b0, b1, b2
+        for i in range(colptr[J + 1] - c0 - 3):
+            b[rowidx[c0 + 3 + i]] -= vals[c0 + 3 + i] * b0 + vals[c1 + 2 + i] * b1 + vals[c2 + 1 + i] * b2
     for j in range(ndof):
         b[j] *= signs[j]
     solve_upper(colptr, rowidx, vals, signs, b)
@@ -98,14 +103,18 @@ def solve_upper(colptr, rowidx, vals, signs, b):
     """b ← L̃⁻ᵀ b (dropped pivots giving zero components): with b = e_j for a negative
     pivot j, d = L̃⁻ᵀ e_j has dᵀ A d = −1, a direction of negative curvature."""
     ndof = len(colptr) - 1
-    for j in range(ndof - 1, -1, -1):
-        if signs[j] == 0.0:
-            b[j] = 0.0
-            continue
-        s = b[j]
-        for t in range(colptr[j] + 1, colptr[j + 1]):
-            s -= vals[t] * b[rowidx[t]]
-        b[j] = s / vals[colptr[j]]
+    for J in range(ndof - 3, -1, -3):
+        c0, c1, c2 = colptr[J], colptr[J + 1], colptr[J + 2]
+        s0, s1, s2 = b[J], b[J + 1], b[J + 2]
+        for i in range(colptr[J + 1] - c0 - 3):
+            x = b[rowidx[c0 + 3 + i]]
+            s0 -= vals[c0 + 3 + i] * x
+            s1 -= vals[c1 + 2 + i] * x
+            s2 -= vals[c2 + 1 + i] * x
+        x2 = 0.0 if signs[J + 2] == 0.0 else s2 / vals[c2]
+        x1 = 0.0 if signs[J + 1] == 0.0 else (s1 - vals[c1 + 1] * x2) / vals[c1]
+        x0 = 0.0 if signs[J] == 0.0 else (s0 - vals[c0 + 1] * x1 - vals[c0 + 2] * x2) / vals[c0]
+        b[J], b[J + 1], b[J + 2] = x0, x1, x2
 
 
 @njit(cache=True)

@@ -94,7 +94,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
-    drop_tol = 1e-11
+    drop_tol = MECHANISM_PIVOT if tether == 0.0 else TETHERED_PIVOT
     reusable = False
     exact = False
     t = 0.0
@@ -337,6 +337,18 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
                         s += Kf[j, r] * (Va[r, c] - Vo[r, c])
                     for i in range(3):
                         dtau[27 * i + 9 * j + c] += inv_a2 * pos[a, i] * s
+
+
+#: LDLᵀ pivots below this fraction of their diagonal are dropped as mechanisms (the
+#: step has no component along them).  Floppy growth networks at equilibrium have 25–80
+#: exact zero modes; near it these are soft (quartic-energy) modes with tiny pivots, along
+#: which full Newton steps overshoot.  Measured on the growth shear ramp (48 networks,
+#: γ 0 → 0.3): 1e-6 against 1e-11 gave mean 19.7 steps against 22.9, max 252 against
+#: 703, no network needing the fallback tether (2 did), −19 % time, stress within 5e-8
+#: median (4e-5 max) of each other.  A tether's own pivots are ~1e-8 of the diagonal, so
+#: tethered solves keep the strict threshold.
+MECHANISM_PIVOT = 1e-6
+TETHERED_PIVOT = 1e-11
 
 
 #: Below this strain the absolute tolerance stops shrinking (force round-off ~1e-16·EfAf).

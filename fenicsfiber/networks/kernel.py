@@ -94,7 +94,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
-    drop_tol = MECHANISM_PIVOT if tether == 0.0 else TETHERED_PIVOT
+    drop_tol = MECHANISM_PIVOT if tether == 0.0 else EXACT_PIVOT
     reusable = False
     exact = False
     t = 0.0
@@ -205,11 +205,12 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         # the factorisation before a full exact step serves the tangent only when the
         # step was tiny: near-mechanism components make "converged" steps long
         reusable = exact and t == 1.0 and moved <= REUSE_STEP
-    if code == CONVERGED and (want_tangent or want_sensitivity) and not reusable:
+    if code == CONVERGED and (want_tangent or want_sensitivity) and not (reusable and drop_tol == EXACT_PIVOT):
         # the exact Hessian at the converged state; after a full exact Newton step the
-        # factorisation of that step is reused instead (off by O(last step))
+        # factorisation of that step is reused instead (off by O(last step)).  The tangent
+        # keeps every soft mode: only exact mechanisms are dropped from it
         Lv[:] = A
-        _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+        _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, EXACT_PIVOT, True)
     _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
                         tau, dtau, sens, code == CONVERGED and want_tangent,
                         code == CONVERGED and want_sensitivity)
@@ -346,9 +347,11 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
 #: γ 0 → 0.3): 1e-6 against 1e-11 gave mean 19.7 steps against 22.9, max 252 against
 #: 703, no network needing the fallback tether (2 did), −19 % time, stress within 5e-8
 #: median (4e-5 max) of each other.  A tether's own pivots are ~1e-8 of the diagonal, so
-#: tethered solves keep the strict threshold.
+#: tethered solves keep the strict threshold, and so does the tangent: dropping soft
+#: modes there made it inconsistent (the growth shear scene's macro Newton stalled at
+#: 1.6e-8 against its 1e-9 tolerance).
 MECHANISM_PIVOT = 1e-6
-TETHERED_PIVOT = 1e-11
+EXACT_PIVOT = 1e-11
 
 
 #: Below this strain the absolute tolerance stops shrinking (force round-off ~1e-16·EfAf).

@@ -2,7 +2,8 @@
 solve (simple shear γ 0.29 → 0.30), tangent cost, networks per second on 1 and 2
 threads, Newton-step distribution, and the same work done by a straightforward
 reference (a Python loop over networks, numpy assembly, scipy.sparse spsolve) with
-the same number of Newton iterations per network.  Prints a table, writes JSON.
+the same number of Newton iterations per network and the same static condensation
+(nine right-hand sides), set against the kernel's solve + tangent on one thread.  Prints a table, writes JSON.
 
 With the predictor on (the default), every converged solve already factorises the
 exact Hessian and computes dx/dF for the next prediction, so the tangent column is the
@@ -16,12 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numba
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.networks import FiberParameters
@@ -37,40 +39,57 @@ def shear(gamma, n):
     return F
 
 
-@np.errstate(all="ignore")  # singular floppy Hessians make spsolve warn; it is timed as is
-def reference_newton(net, x, F, EfAf, B, iterations):
-    """Plain Newton, numpy-vectorised assembly and scipy spsolve, ``iterations`` steps."""
+def reference_system(net, x, EfAf, B):
+    """Interior forces g, stiffness K (scipy CSC) and the boundary coupling R = ∂g/∂F
+    (interior rows, 9 columns), numpy-vectorised over fibers."""
     interior = net.interior
     index = -np.ones(len(net.nodes), np.int64)
     index[interior] = np.arange(len(interior))
     f = net.fibers
-    L = net.lengths
-    for _ in range(iterations):
-        d = x[f[:, 1]] - x[f[:, 0]]
-        l = np.linalg.norm(d, axis=1)
-        n = d / l[:, None]
-        lam = l / L
-        ex = np.exp(0.5 * B * (lam**2 - 1))
-        T = EfAf / B * (ex - 1)
-        k = EfAf * lam * ex / L
-        Kf = (k - T / l)[:, None, None] * n[:, :, None] * n[:, None, :] + (T / l)[:, None, None] * np.eye(3)
-        g = np.zeros((len(interior), 3))
-        rows, cols, vals = [], [], []
-        for end, sign in ((1, 1.0), (0, -1.0)):
-            a = index[f[:, end]]
-            m = a >= 0
-            np.add.at(g, a[m], sign * T[m, None] * n[m])
-        for (ea, eb, sign) in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
-            a, b = index[f[:, ea]], index[f[:, eb]]
-            m = (a >= 0) & (b >= 0)
-            r = (3 * a[m, None, None] + np.arange(3)[None, :, None]) + 0 * np.arange(3)[None, None, :]
-            c = (3 * b[m, None, None] + np.arange(3)[None, None, :]) + 0 * np.arange(3)[None, :, None]
-            rows.append(r.ravel()), cols.append(c.ravel()), vals.append((sign * Kf[m]).ravel())
-        K = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(3 * len(interior),) * 2)
-        step = spsolve(K, -g.ravel())
-        x = x.copy()
-        x[interior] += step.reshape(-1, 3)
+    d = x[f[:, 1]] - x[f[:, 0]]
+    l = np.linalg.norm(d, axis=1)
+    n = d / l[:, None]
+    lam = l / net.lengths
+    ex = np.exp(0.5 * B * (lam**2 - 1))
+    T = EfAf / B * (ex - 1)
+    k = EfAf * lam * ex / net.lengths
+    Kf = (k - T / l)[:, None, None] * n[:, :, None] * n[:, None, :] + (T / l)[:, None, None] * np.eye(3)
+    g = np.zeros((len(interior), 3))
+    rows, cols, vals = [], [], []
+    for end, sign in ((1, 1.0), (0, -1.0)):
+        a = index[f[:, end]]
+        m = a >= 0
+        np.add.at(g, a[m], sign * T[m, None] * n[m])
+    for (ea, eb, sign) in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
+        a, b = index[f[:, ea]], index[f[:, eb]]
+        m = (a >= 0) & (b >= 0)
+        r = (3 * a[m, None, None] + np.arange(3)[None, :, None]) + 0 * np.arange(3)[None, None, :]
+        c = (3 * b[m, None, None] + np.arange(3)[None, None, :]) + 0 * np.arange(3)[None, :, None]
+        rows.append(r.ravel()), cols.append(c.ravel()), vals.append((sign * Kf[m]).ravel())
+    K = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(3 * len(interior),) * 2)
+    R = np.zeros((3 * len(interior), 9))
+    for ea, eb in ((0, 1), (1, 0)):  # interior end a, boundary end b: ∂g_a/∂F = K_f X_b
+        a, b = index[f[:, ea]], index[f[:, eb]]
+        for i in np.flatnonzero((a >= 0) & (b < 0)):
+            R[3 * a[i]:3 * a[i] + 3] += np.einsum("rk,l->rkl", Kf[i], net.nodes[f[i, eb]]).reshape(3, 9)
+    return g, K, R
+
+
+@np.errstate(all="ignore")  # singular floppy Hessians make spsolve warn; it is timed as is
+def reference_solve(net, x, EfAf, B, iterations):
+    """Plain Newton with scipy spsolve, ``iterations`` steps, then the static condensation
+    the kernel also does (dx/dF = K⁻¹ R, nine right-hand sides): the same work."""
+    interior = net.interior
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MatrixRankWarning)
+        for _ in range(iterations):
+            g, K, _ = reference_system(net, x, EfAf, B)
+            step = spsolve(K, -g.ravel())
+            x = x.copy()
+            x[interior] += step.reshape(-1, 3)
+        _, K, R = reference_system(net, x, EfAf, B)
+        spsolve(K, R)
     return x
 
 
@@ -115,7 +134,7 @@ def bench(kind, count, seed):
         x = deformed_positions(model, point, model.F_last[point])
         x = x + (net.nodes @ (target[point] - model.F_last[point]).T) * (~net.boundary)[:, None]
         x[net.boundary] = net.nodes[net.boundary] @ target[point].T
-        reference_newton(net, x, target[point], 1.0, B_OF[kind], max(int(steps[point]), 1))
+        reference_solve(net, x, 1.0, B_OF[kind], max(int(steps[point]), 1))
     reference = time.perf_counter() - start
     ramp = np.concatenate(ramp_steps + [steps])
     return {
@@ -129,7 +148,7 @@ def bench(kind, count, seed):
         "networks_per_second_1_thread": count / solve_tangent,
         "networks_per_second_2_threads": count / rows[2][0],
         "reference_ms_per_network": reference / count * 1e3,
-        "speedup_vs_reference_per_core": reference / solve_only,
+        "speedup_vs_reference_per_core": reference / solve_tangent,
         "steps_median": float(np.median(steps)), "steps_p90": float(np.percentile(steps, 90)),
         "steps_max": int(steps.max()), "converged_fraction": float(report.converged.mean()),
         "ramp_steps_median": float(np.median(ramp)), "ramp_steps_p90": float(np.percentile(ramp, 90)),

@@ -344,9 +344,9 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
 #: step has no component along them).  Floppy growth networks at equilibrium have 25–80
 #: exact zero modes; near it these are soft (quartic-energy) modes with tiny pivots, along
 #: which full Newton steps overshoot.  Measured on the growth shear ramp (48 networks,
-#: γ 0 → 0.3): 1e-6 against 1e-11 gave mean 19.7 steps against 22.9, max 252 against
-#: 703, no network needing the fallback tether (2 did), −19 % time, stress within 5e-8
-#: median (4e-5 max) of each other.  A tether's own pivots are ~1e-8 of the diagonal, so
+#: γ 0 → 0.3): 1e-6 against 1e-11 gave mean 19.0 steps against 22.9, max 252 against
+#: 703, no network needing the fallback tether (2 did), 3.0 against 3.7 ms per solve,
+#: stress within 5e-8 median (4e-5 max) of each other.  A tether's own pivots are ~1e-8 of the diagonal, so
 #: tethered solves keep the strict threshold, and so does the tangent: dropping soft
 #: modes there made it inconsistent (the growth shear scene's macro Newton stalled at
 #: 1.6e-8 against its 1e-9 tolerance).

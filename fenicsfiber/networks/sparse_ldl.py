@@ -18,8 +18,9 @@ def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_to
 
     Node by node: the pattern (``symbolic.analyse``) gives a node's three columns the same
     rows below its diagonal block, so each earlier node updates all three at once, nine
-    multiply-adds per index and three loads (the scalar column-by-column version was
-    bound by one index and one load per multiply-add: 1.4–2× slower on Delaunay factors).
+    multiply-adds per index and three loads (the scalar column-by-column version, one
+    index and one load per multiply-add, was 2.0× slower on Delaunay factors, 1.3× on
+    growth ones).
     """
     ndof = len(colptr) - 1
     W = work.reshape((ndof, 3))  # W[r, c]: row r of the node's column c being formed

@@ -15,8 +15,9 @@ energy U = Σ_f ∫ T dl is minimised by Newton's method with safeguards for flo
   end), a step along the exact Hessian's direction of most negative curvature, from its
   indefinite LDLᵀ factor, with an energy line search (buckled Delaunay networks under
   compression: 20 steps instead of a failure after 15 000);
-- zero pivots of the LDLᵀ factor are dropped, so steps have no component along exact
-  zero-energy modes, where the equilibrium is not unique;
+- pivots of the LDLᵀ factor below MECHANISM_PIVOT of their diagonal are dropped, so
+  steps have no component along zero-energy and soft (quartic) modes, where the
+  equilibrium is not unique (the tangent drops only exact ones, EXACT_PIVOT);
 - an Armijo backtracking line search on the energy change, summed fiber by fiber as
   ∫ T dl with each Δl computed from the step itself (U_new − U_old cancels near
   convergence, and so does l₁ − l₀);
@@ -159,7 +160,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 x_try[i] = x_int[i] + step[i]
             positions(F, X, node_dof, x_try, trial)
             r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work[:ndof])
-            work[:] = 0.0
+            work[:ndof] = 0.0  # the factorisation expects its scratch zero
             if r_try <= 0.5 * res:  # False for NaN
                 x_int[:] = x_try
                 pos[:] = trial
@@ -346,10 +347,10 @@ def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr
 #: which full Newton steps overshoot.  Measured on the growth shear ramp (48 networks,
 #: γ 0 → 0.3): 1e-6 against 1e-11 gave mean 19.0 steps against 22.9, max 252 against
 #: 703, no network needing the fallback tether (2 did), 3.0 against 3.7 ms per solve,
-#: stress within 5e-8 median (4e-5 max) of each other.  A tether's own pivots are ~1e-8 of the diagonal, so
-#: tethered solves keep the strict threshold, and so does the tangent: dropping soft
-#: modes there made it inconsistent (the growth shear scene's macro Newton stalled at
-#: 1.6e-8 against its 1e-9 tolerance).
+#: stress within 5e-8 median (4e-5 max) of each other.  A tether's own pivots are ~1e-8
+#: of the diagonal, so tethered solves keep the strict threshold, and so does the
+#: tangent: dropping soft modes there made it inconsistent (the growth shear scene's
+#: macro Newton stalled at 1.6e-8 against its 1e-9 tolerance).
 MECHANISM_PIVOT = 1e-6
 EXACT_PIVOT = 1e-11
 

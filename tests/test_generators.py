@@ -19,22 +19,29 @@ def library(request):
 def test_statistics_match_paper(library):
     kind, networks = library
     ours, paper = statistics(networks), PAPER_STATISTICS[kind]
-    for key in ("fibers", "fiber_length", "connectivity"):
+    for key in ("fibers", "fiber_length", "total_length", "connectivity"):
         mean, sd = paper[key]
         # growth connectivity is exactly 3 in the paper; collapsing fibers shorter than
         # 0.02 (solver robustness) leaves ~4 % degree-4 crosslinks: within 2 %
         assert abs(ours[key][0] - mean) <= max(sd, 0.02 * mean), (key, ours[key], paper[key])
-    # growth within 1 SD; Delaunay networks anchored on all six faces (below) have clipped
-    # stubs at the faces: mean fiber length ~0.30 and total ~140, a known 21 % short of
-    # the paper's 178 (generators.DELAUNAY_DEFAULTS), asserted to stay within 25 %
-    mean, sd = paper["total_length"]
-    if kind == "delaunay":
-        assert 0.75 * mean <= ours["total_length"][0] < mean
-    else:
-        assert abs(ours["total_length"][0] - mean) <= sd
     assert ours["bare_face_fraction"] == 0.0  # every network is anchored on every face
     for ours_eig, mean, sd in zip(ours["eigenvalues"][0], *paper["eigenvalues"]):
         assert abs(ours_eig - mean) <= sd
+
+
+def test_clipped_delaunay_crosses_the_faces_as_cauchy_crofton_says():
+    # isotropic straight fibers of total length L in the unit cube cross its faces 3 L
+    # times on average; with the box twice the cube every cut point is such a crossing.
+    # This is why clipped libraries cannot have the paper's 470 fibers of mean 0.38:
+    # their stubs (one per crossing) pull the mean length down to ~0.25
+    networks, _ = generate("delaunay", 12, seed=7, boundary="clip")
+    crossings = np.mean([n.boundary.sum() for n in networks])
+    total = np.mean([n.total_length for n in networks])
+    assert abs(crossings - 3.0 * total) <= 0.06 * 3.0 * total, (crossings, total)
+    for net in networks:  # cut points lie on the faces, the rest inside
+        assert np.allclose(np.max(np.abs(net.nodes[net.boundary]), axis=1), 0.5)
+        assert np.all(np.max(np.abs(net.nodes[~net.boundary]), axis=1) < 0.5)
+    assert statistics(networks)["fiber_length"][0] < 0.3
 
 
 def test_networks_are_clean(library):
@@ -43,8 +50,8 @@ def test_networks_are_clean(library):
         degree = np.bincount(net.fibers.ravel(), minlength=len(net.nodes))
         assert np.all(degree[net.boundary] >= 1)
         assert np.all(degree[~net.boundary] >= 3)  # no dangling, no kinks
-        on_face = np.any(np.isclose(np.abs(net.nodes), 0.5), axis=1)
-        assert np.array_equal(on_face, net.boundary)
+        on_face_or_outside = np.max(np.abs(net.nodes), axis=1) >= 0.5 - 1e-9
+        assert np.array_equal(on_face_or_outside, net.boundary)
         if kind == "growth":
             assert np.mean(degree[~net.boundary] == 3) > 0.94
             assert net.lengths[~np.any(net.boundary[net.fibers], axis=1)].min() >= 0.02 - 1e-12
@@ -76,11 +83,25 @@ def test_bare_faces_counts_faces_without_a_boundary_node(library):
 
 
 def test_delaunay_draws_that_miss_a_face_are_drawn_again():
-    # at margin 0.01 most raw draws have a bare face (44 of 50 before this rule)
-    networks, _ = generate("delaunay", 3, seed=3, margin=0.01, points=73.0, spacing=0.18)
+    from fenicsfiber.networks.generators import _delaunay_draw
+
+    # a thin shell (margin 0.03) holds ~7 seeds: about a third of the raw draws leave a
+    # face without a boundary node
+    rng = np.random.default_rng(3)
+    assert any(_delaunay_draw(rng, 73.0, 0.03, 0.18, "clip").bare_faces() > 0 for _ in range(20))
+    networks, _ = generate("delaunay", 3, seed=3, margin=0.03, points=73.0, spacing=0.18, boundary="clip")
     assert all(n.bare_faces() == 0 for n in networks)
     with pytest.raises(ValueError, match="anchored on all six"):
         generate("delaunay", 1, seed=3, margin=0.0005, points=20.0, spacing=0.1)
+
+
+def test_delaunay_seed_boundary_keeps_the_stars_of_the_inside_seeds():
+    (net,), used = generate("delaunay", 1, seed=4)
+    assert used["boundary"] == "seed"
+    inside = ~net.boundary
+    assert inside.sum() == round(used["points"])  # every inside seed is a crosslink
+    assert np.all(np.any(inside[net.fibers], axis=1))  # no fiber joins two outside seeds
+    assert np.all(np.max(np.abs(net.nodes[net.boundary]), axis=1) > 0.5)  # whole fibers
 
 
 def test_bad_generator_input():
@@ -90,6 +111,10 @@ def test_bad_generator_input():
         generate("growth", 0, 0)
     with pytest.raises(SceneError, match="unknown growth"):
         generate("growth", 1, 0, spacing=0.1)
+    with pytest.raises(ValueError, match="boundary must be one of"):
+        generate("delaunay", 1, 0, boundary="cut")
+    with pytest.raises(ValueError, match=r"margin must be a number in \[0.0, 2.0\]"):
+        generate("delaunay", 1, 0, margin=-0.1)
 
 
 def test_cli_generate_and_stats(tmp_path):

@@ -142,7 +142,7 @@ def test_limit_point_under_compression_is_passed_along_negative_curvature():
     along the exact Hessian's most negative curvature reaches the buckled equilibrium."""
     networks, _ = generate("delaunay", 17, seed=2016, points=64.0, margin=0.05, spacing=0.2)
     library = CompiledLibrary([networks[16]])
-    model = NetworkModel(library, FiberParameters(EfAf=8.21, B=3.0, volume_fraction=0.005, fiber_radius=0.05),
+    model = NetworkModel(library, FiberParameters(EfAf=6.56, B=3.0, volume_fraction=0.005, fiber_radius=0.05),
                          np.arange(1))
     steps = []
     for s in np.arange(0.008, 0.4, 0.008):

@@ -130,10 +130,13 @@ def test_network_validation():
         Network(nodes, np.array([[0, 2]]), np.ones(2, bool))
     with pytest.raises(ValueError, match="boundary"):
         Network(nodes, np.array([[0, 1]]), np.ones(3, bool))
-    with pytest.raises(ValueError, match="cube"):
-        Network(2 * nodes, np.array([[0, 1]]), np.ones(2, bool))
+    with pytest.raises(ValueError, match="interior nodes must lie in the cube"):
+        Network(2 * nodes, np.array([[0, 1]]), np.array([True, False]))
+    with pytest.raises(ValueError, match="boundary nodes must lie on a face"):
+        Network(0.5 * nodes, np.array([[0, 1]]), np.ones(2, bool))
+    Network(2 * nodes, np.array([[0, 1]]), np.ones(2, bool))  # outside seeds may be boundary nodes
     with pytest.raises(ValueError, match="positive length"):
-        Network(np.zeros((2, 3)), np.array([[0, 1]]), np.ones(2, bool))
+        Network(np.full((2, 3), 0.5), np.array([[0, 1]]), np.ones(2, bool))
 
 
 def test_library_round_trip(tmp_path):

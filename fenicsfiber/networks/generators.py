@@ -1,8 +1,9 @@
 """Seeded network generators in the cube [−0.5, 0.5]³ (MODEL.md §3).
 
 - Delaunay: random points in a box larger than the cube, Delaunay tetrahedralisation
-  (scipy), every edge a fiber, clipped to the cube (cut points become boundary
-  nodes), largest connected cluster kept.
+  (scipy); the edges of the seeds inside the cube are the fibers, their outside seeds
+  the boundary nodes (or, ``boundary = "clip"``, every edge clipped to the cube with
+  the cut points as boundary nodes); only clusters touching the boundary are kept.
 - Growth: random nucleation points with random directions; fibers grow from both
   ends; a tip that comes within ``capture_radius`` of another fiber stops there and
   crosslinks (a T-junction splitting the met fiber); a tip reaching a cube face
@@ -19,13 +20,15 @@ import numpy as np
 from fenicsfiber.networks.network import BOUNDARY_TOLERANCE, Network
 
 #: Defaults tuned against the paper's statistics table (tests/test_generators.py).
-#: Delaunay: the box must be larger than the cube by a good part of a point spacing, or
-#: few points lie outside it and most networks have a face with no boundary node (at
-#: margin 0.01, 44 of 50): unanchored there, the network feels F only through its other
-#: faces.  Anchored on all faces, ~460 fibers have a mean length of ~0.30 (clipped stubs),
-#: so the total length is ~140 against the paper's 178 ± 6.5; count, connectivity and
-#: orientation match.
-DELAUNAY_DEFAULTS = {"points": 64.0, "margin": 0.05, "spacing": 0.2}
+#: Delaunay: clipped at the faces, no setting reaches the paper's 470 fibers of mean
+#: length 0.38.  A straight-fiber network of total length L in the unit cube crosses its
+#: faces about 3 L times (Cauchy–Crofton; fewer where the box ends near the faces), and
+#: each crossing is a stub; and a Delaunay tessellation with n edges per unit volume has a
+#: mean edge of about 1.29 (7.7/n)^(1/3), 0.33 at n = 470.  Clipped libraries gave at most
+#: ~140 in total (mean 0.30, the stubs); kept whole, the edges of 41 uniform seeds in the
+#: cube give 470 fibers of mean 0.385 (total 181), with the box twice the cube's side so
+#: that every seed near a face has its full Delaunay star.
+DELAUNAY_DEFAULTS = {"points": 41.0, "margin": 0.5, "spacing": 0.0, "boundary": "seed"}
 GROWTH_DEFAULTS = {"seeds": 190, "capture_radius": 0.0225, "step": 0.01, "min_fiber_length": 0.02}
 
 
@@ -34,6 +37,7 @@ MERGE_DISTANCE = 1e-6
 
 
 def _on_boundary(nodes):
+    """On a cube face or outside the cube (a Delaunay seed that ends a whole fiber)."""
     return np.any(np.abs(nodes) >= 0.5 - BOUNDARY_TOLERANCE, axis=1)
 
 
@@ -79,7 +83,10 @@ def clean_network(nodes: np.ndarray, fibers: np.ndarray, min_fiber_length: float
         same[drop] = keep
     fibers = np.array([[_root(same, a), _root(same, b)] for a, b in fibers], np.int64).reshape(-1, 2)
     boundary = _on_boundary(nodes)
-    nodes[boundary] = np.clip(nodes[boundary], -0.5, 0.5)
+    # onto the face exactly (cut points and growth tips sit on it to rounding); boundary
+    # nodes outside the cube stay where they are
+    on_plane = np.abs(np.abs(nodes) - 0.5) <= BOUNDARY_TOLERANCE
+    nodes = np.where(on_plane, 0.5 * np.sign(nodes), nodes)
     fibers = fibers[fibers[:, 0] != fibers[:, 1]]
     fibers = np.unique(np.sort(fibers, axis=1), axis=0)
     while True:  # pruning can leave degree-2 nodes and merging can leave dangling ones
@@ -146,29 +153,45 @@ def _merge_degree_two(fibers, boundary):
     return np.array(sorted(edges), np.int64).reshape(-1, 2)
 
 
-def hard_core_points(rng, count: int, low: float, high: float, spacing: float) -> np.ndarray:
-    """Random sequential addition: up to ``count`` uniform points in [low, high]³, no two
-    closer than ``spacing`` (candidates that come too close are rejected)."""
+def hard_core_points(rng, count: int, low: float, high: float, spacing: float, existing=None,
+                     outside_unit_cube: bool = False) -> np.ndarray:
+    """Random sequential addition: up to ``count`` uniform points in [low, high]³ (only
+    those outside the unit cube if ``outside_unit_cube``), no two closer than ``spacing``
+    to each other or to ``existing`` (candidates that come too close are rejected)."""
     points = np.empty((count, 3))
+    others = np.empty((0, 3)) if existing is None else np.asarray(existing, float)
     n, tries = 0, 0
     while n < count and tries < 200 * count:
         tries += 1
         p = rng.uniform(low, high, 3)
-        if n == 0 or np.min(np.sum((points[:n] - p) ** 2, axis=1)) >= spacing**2:
+        if outside_unit_cube and np.all(np.abs(p) < 0.5):
+            continue
+        near = np.concatenate([others, points[:n]])
+        if len(near) == 0 or np.min(np.sum((near - p) ** 2, axis=1)) >= spacing**2:
             points[n] = p
             n += 1
     return points[:n]
 
 
+#: How a Delaunay edge that leaves the cube ends: at its outside seed (``"seed"``, the
+#: fiber kept whole) or at the cut point on the face (``"clip"``, a stub).
+DELAUNAY_BOUNDARIES = ("seed", "clip")
+
+
 def delaunay_network(rng: np.random.Generator, points: float = DELAUNAY_DEFAULTS["points"],
                      margin: float = DELAUNAY_DEFAULTS["margin"],
-                     spacing: float = DELAUNAY_DEFAULTS["spacing"]) -> Network:
-    """Delaunay network of ``points`` points per unit volume in the box
-    [−0.5 − margin, 0.5 + margin]³, no two closer than ``spacing`` (a hard-core process:
-    plain uniform points give too many short fibers for the paper's statistics).
+                     spacing: float = DELAUNAY_DEFAULTS["spacing"],
+                     boundary: str = DELAUNAY_DEFAULTS["boundary"]) -> Network:
+    """Delaunay network: ``points`` seeds in the unit cube and as many per unit volume in
+    the shell out to [−0.5 − margin, 0.5 + margin]³ (fixed counts in both, so the fiber
+    count varies little), no two closer than ``spacing`` (0: uniform).
+    ``boundary = "seed"``: the fibers are the Delaunay edges of the seeds inside the cube,
+    kept whole; their outside ends are the boundary nodes.  ``"clip"``: every edge that
+    enters the cube is a fiber, cut at the faces; the cut points are the boundary nodes.
     A draw with a cube face that holds no boundary node is drawn again."""
+    _check_delaunay_parameters(points, margin, spacing, boundary)
     for _ in range(ANCHORING_DRAWS):
-        network = _delaunay_draw(rng, points, margin, spacing)
+        network = _delaunay_draw(rng, points, margin, spacing, boundary)
         if len(network.fibers) and network.bare_faces() == 0:
             return network
     raise ValueError(f"no Delaunay network anchored on all six cube faces in {ANCHORING_DRAWS} draws "
@@ -179,11 +202,24 @@ def delaunay_network(rng: np.random.Generator, points: float = DELAUNAY_DEFAULTS
 ANCHORING_DRAWS = 20
 
 
-def _delaunay_draw(rng, points, margin, spacing) -> Network:
+def _check_delaunay_parameters(points, margin, spacing, boundary):
+    checks = [("points", points, 4.0, 1000.0), ("margin", margin, 0.0, 2.0), ("spacing", spacing, 0.0, 0.5)]
+    for name, value, low, high in checks:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+            raise ValueError(f"Delaunay generator: {name} must be a number in [{low}, {high}], got {value!r}")
+    if boundary not in DELAUNAY_BOUNDARIES:
+        raise ValueError(f"Delaunay generator: boundary must be one of {DELAUNAY_BOUNDARIES}, got {boundary!r}")
+
+
+def _delaunay_draw(rng, points, margin, spacing, boundary) -> Network:
     from scipy.spatial import Delaunay
 
-    side = 1.0 + 2.0 * margin
-    seeds = hard_core_points(rng, int(round(points * side**3)), -0.5 - margin, 0.5 + margin, spacing)
+    inside_count = int(round(points))
+    shell_count = int(round(points * ((1.0 + 2.0 * margin) ** 3 - 1.0)))
+    inner = hard_core_points(rng, inside_count, -0.5, 0.5, spacing)
+    shell = hard_core_points(rng, shell_count, -0.5 - margin, 0.5 + margin, spacing, existing=inner,
+                             outside_unit_cube=True)
+    seeds = np.concatenate([inner, shell])
     tets = Delaunay(seeds).simplices
     edges = np.unique(np.sort(np.concatenate([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]),
                       axis=1), axis=0)
@@ -194,9 +230,13 @@ def _delaunay_draw(rng, points, margin, spacing) -> Network:
         if inside[a] and inside[b]:
             fibers.append((a, b))
             continue
+        if boundary == "seed":
+            if inside[a] or inside[b]:
+                fibers.append((a, b))
+            continue
         clipped = _clip_segment(seeds[a], seeds[b])
         if clipped is None:
-            continue
+            continue  # the edge misses the cube
         ends = []
         for node, t in ((a, clipped[0]), (b, clipped[1])):
             if inside[node]:

@@ -1,4 +1,5 @@
-"""A fiber network: nodes in [−0.5, 0.5]³, two-node fibers, boundary nodes on the cube faces.
+"""A fiber network: interior nodes in [−0.5, 0.5]³, two-node fibers, boundary nodes on
+the cube faces or outside them (the outside seeds of whole Delaunay fibers).
 
 Libraries of networks are npz files that record the generator, its parameters and
 seed next to the arrays, so a library can be regenerated and checked.
@@ -19,7 +20,8 @@ BOUNDARY_TOLERANCE = 1e-9
 @dataclasses.dataclass(frozen=True)
 class Network:
     """Reference configuration: ``nodes`` (n, 3), ``fibers`` (m, 2) node indices,
-    ``boundary`` (n,) bool — nodes on a cube face, moved affinely by F."""
+    ``boundary`` (n,) bool — nodes on a cube face or outside the cube, moved affinely
+    by F."""
 
     nodes: np.ndarray
     fibers: np.ndarray
@@ -35,8 +37,10 @@ class Network:
             raise ValueError("network.fibers must index existing nodes")
         if boundary.shape != (len(nodes),) or boundary.dtype != bool:
             raise ValueError(f"network.boundary must be a bool array of shape ({len(nodes)},)")
-        if np.any(np.abs(nodes) > 0.5 + BOUNDARY_TOLERANCE):
-            raise ValueError("network.nodes must lie in the cube [-0.5, 0.5]^3")
+        if np.any(np.abs(nodes[~boundary]) > 0.5 + BOUNDARY_TOLERANCE):
+            raise ValueError("network.nodes: interior nodes must lie in the cube [-0.5, 0.5]^3")
+        if boundary.any() and np.any(np.abs(nodes[boundary]).max(axis=1) < 0.5 - BOUNDARY_TOLERANCE):
+            raise ValueError("network.nodes: boundary nodes must lie on a face of the cube [-0.5, 0.5]^3 or outside it")
         lengths = np.linalg.norm(nodes[fibers[:, 1]] - nodes[fibers[:, 0]], axis=1)
         if np.any(lengths <= 0.0):
             raise ValueError("network.fibers must have positive length")
@@ -54,10 +58,10 @@ class Network:
         return np.nonzero(~self.boundary)[0]
 
     def bare_faces(self) -> int:
-        """Cube faces that hold no boundary node: the network is not anchored there,
-        so F reaches it only through the other faces."""
+        """Cube faces with no boundary node on them or beyond them: the network is not
+        anchored there, so F reaches it only through the other faces."""
         b = self.nodes[self.boundary]
-        return sum(not np.any(np.abs(b[:, axis] - side * 0.5) <= BOUNDARY_TOLERANCE)
+        return sum(not np.any(side * b[:, axis] >= 0.5 - BOUNDARY_TOLERANCE)
                    for axis in range(3) for side in (-1.0, 1.0))
 
     def connectivity(self) -> np.ndarray:

@@ -7,7 +7,9 @@ the same number of Newton iterations per network and the same static condensatio
 
 With the predictor on (the default), every converged solve already factorises the
 exact Hessian and computes dx/dF for the next prediction, so the tangent column is the
-extra cost of dτ/dF alone.
+extra cost of dτ/dF alone.  Each type runs twice: with the kernel's default solver
+options (force residual to 1e-8) and with the ``[network.solver]`` options of its
+traction demo where it has one (growth: ``stress_rtol = 1e-6``, converged on the stress).
 
     .venv/bin/python benchmarks/network_kernel.py [--networks 24]
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -28,9 +31,16 @@ from scipy.sparse.linalg import MatrixRankWarning, spsolve
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
-from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, deformed_positions
+from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions, deformed_positions
 
 B_OF = {"growth": 0.2, "delaunay": 3.0}
+DEMOS = Path(__file__).resolve().parent.parent / "demos"
+
+
+def demo_solver_options(kind: str) -> dict:
+    """The ``[network.solver]`` table of ``demos/<kind>_traction.toml`` ({} if none)."""
+    raw = tomllib.loads((DEMOS / f"{kind}_traction.toml").read_text())
+    return raw.get("network", {}).get("solver", {})
 
 
 def shear(gamma, n):
@@ -93,11 +103,11 @@ def reference_solve(net, x, EfAf, B, iterations):
     return x
 
 
-def bench(kind, count, seed):
+def bench(kind, count, seed, solver=None):
     networks, _ = generate(kind, count, seed)
     lib = CompiledLibrary(networks)
     fibers = FiberParameters(EfAf=1.0, B=B_OF[kind], volume_fraction=0.01, fiber_radius=0.05)
-    model = NetworkModel(lib, fibers, np.arange(count))
+    model = NetworkModel(lib, fibers, np.arange(count), SolverOptions(**(solver or {})))
     ramp_steps = []
     for gamma in np.arange(1, 30) * 0.01:  # the path 0 → 0.29 in 0.01 increments
         _, _, _, report = model.evaluate(shear(gamma, count), tangent=True, raise_on_failure=False)
@@ -138,7 +148,8 @@ def bench(kind, count, seed):
     reference = time.perf_counter() - start
     ramp = np.concatenate(ramp_steps + [steps])
     return {
-        "type": kind, "networks": count, "interior_dofs_mean": float(lib.ndof.mean()),
+        "type": kind, "solver": "demo" if solver else "default", "networks": count,
+        "interior_dofs_mean": float(lib.ndof.mean()),
         "fibers_mean": float(np.mean([len(n.fibers) for n in networks])),
         "time_per_iteration_ms": per_iteration * 1e3,
         "warm_solve_ms_per_network": solve_only / count * 1e3,
@@ -164,9 +175,11 @@ def main():
     args = parser.parse_args()
     # compile once outside the timings
     bench("delaunay", 2, args.seed)
-    results = [bench(kind, args.networks, args.seed) for kind in ("growth", "delaunay")]
-    keys = list(results[0])[1:]
-    print(format_table(["quantity"] + [r["type"] for r in results], [[k] + [r[k] for r in results] for k in keys]))
+    results = [bench(kind, args.networks, args.seed, solver) for kind in ("growth", "delaunay")
+               for solver in [None] + ([demo_solver_options(kind)] if demo_solver_options(kind) else [])]
+    keys = list(results[0])[2:]
+    print(format_table(["quantity"] + [f"{r['type']} ({r['solver']})" for r in results],
+                       [[k] + [r[k] for r in results] for k in keys]))
     Path(args.output).write_text(json.dumps(results, indent=2))
     print(f"wrote {args.output}")
 

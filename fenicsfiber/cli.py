@@ -50,6 +50,8 @@ def main(argv=None) -> int:
     gen.add_argument("--count", type=int, required=True)
     gen.add_argument("--seed", type=int, required=True)
     gen.add_argument("-o", "--output", required=True)
+    gen.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="a generator parameter, e.g. --set boundary=clip (stats prints those used)")
     stats = networks.add_parser("stats", help="print a library's statistics beside the paper's")
     stats.add_argument("library")
     args = parser.parse_args(argv)
@@ -106,7 +108,7 @@ def _networks(args) -> int:
 
     try:
         if args.action == "generate":
-            print(generate_library(args.type, args.count, args.seed, args.output))
+            print(generate_library(args.type, args.count, args.seed, args.output, **_overrides(args.set)))
         else:
             stats, meta = library_statistics(args.library)
             print(f"{args.library}: {meta['count']} {meta['generator']} networks, seed {meta['seed']}, "

@@ -34,6 +34,8 @@ def test_shear_demo_loads():
     ("network.count", 0, "network.count"),
     ("network.colour", 1, "network: unknown"),
     ("network.generator", {"spacing": 0.1, "holes": 2}, "network.generator"),
+    ("network.generator", {"boundary": "cut"}, "network.generator: Delaunay generator: boundary"),
+    ("network.generator", {"margin": 5.0}, r"network.generator: Delaunay generator: margin must be a number in \[0.0, 2.0\]"),
     ("material.type", "yeoh", "material.type"),
 ])
 def test_bad_fiber_scene_names_the_field(key, value, field):

@@ -6,6 +6,7 @@ import pytest
 from fenicsfiber.errors import SceneError
 from fenicsfiber.networks.generators import clean_network
 from fenicsfiber.networks.library import PAPER_STATISTICS, generate, statistics
+from fenicsfiber.networks.network import load_library
 
 COUNT = 12
 
@@ -91,7 +92,7 @@ def test_delaunay_draws_that_miss_a_face_are_drawn_again():
     assert any(_delaunay_draw(rng, 73.0, 0.03, 0.18, "clip").bare_faces() > 0 for _ in range(20))
     networks, _ = generate("delaunay", 3, seed=3, margin=0.03, points=73.0, spacing=0.18, boundary="clip")
     assert all(n.bare_faces() == 0 for n in networks)
-    with pytest.raises(ValueError, match="anchored on all six"):
+    with pytest.raises(SceneError, match="anchored on all six"):
         generate("delaunay", 1, seed=3, margin=0.0005, points=20.0, spacing=0.1)
 
 
@@ -111,10 +112,14 @@ def test_bad_generator_input():
         generate("growth", 0, 0)
     with pytest.raises(SceneError, match="unknown growth"):
         generate("growth", 1, 0, spacing=0.1)
-    with pytest.raises(ValueError, match="boundary must be one of"):
+    with pytest.raises(SceneError, match="boundary must be one of"):
         generate("delaunay", 1, 0, boundary="cut")
-    with pytest.raises(ValueError, match=r"margin must be a number in \[0.0, 2.0\]"):
+    with pytest.raises(SceneError, match=r"margin must be a number in \[0.0, 2.0\]"):
         generate("delaunay", 1, 0, margin=-0.1)
+    with pytest.raises(SceneError, match=r"growth generator: step must be a number in \[0.0001, 0.5\]"):
+        generate("growth", 1, 0, step=0.0)
+    with pytest.raises(SceneError, match="seeds must be an integer"):
+        generate("growth", 1, 0, seeds=10.5)
 
 
 def test_cli_generate_and_stats(tmp_path):
@@ -123,3 +128,12 @@ def test_cli_generate_and_stats(tmp_path):
     lib = tmp_path / "lib.npz"
     assert main(["networks", "generate", "--type", "delaunay", "--count", "2", "--seed", "3", "-o", str(lib)]) == 0
     assert main(["networks", "stats", str(lib)]) == 0
+    clipped = tmp_path / "clipped.npz"
+    assert main(["networks", "generate", "--type", "delaunay", "--count", "1", "--seed", "3", "-o", str(clipped),
+                 "--set", "boundary=clip"]) == 0
+    networks, meta = load_library(clipped)
+    assert meta["parameters"]["boundary"] == "clip"
+    assert np.allclose(np.max(np.abs(networks[0].nodes[networks[0].boundary]), axis=1), 0.5)
+    assert main(["networks", "generate", "--type", "growth", "--count", "1", "--seed", "3", "-o",
+                 str(tmp_path / "bad.npz"), "--set", "step=-1"]) == 2
+    assert not (tmp_path / "bad.npz").exists()  # nothing half-written

@@ -189,7 +189,7 @@ def delaunay_network(rng: np.random.Generator, points: float = DELAUNAY_DEFAULTS
     kept whole; their outside ends are the boundary nodes.  ``"clip"``: every edge that
     enters the cube is a fiber, cut at the faces; the cut points are the boundary nodes.
     A draw with a cube face that holds no boundary node is drawn again."""
-    _check_delaunay_parameters(points, margin, spacing, boundary)
+    check_delaunay_parameters(points, margin, spacing, boundary)
     for _ in range(ANCHORING_DRAWS):
         network = _delaunay_draw(rng, points, margin, spacing, boundary)
         if len(network.fibers) and network.bare_faces() == 0:
@@ -202,11 +202,25 @@ def delaunay_network(rng: np.random.Generator, points: float = DELAUNAY_DEFAULTS
 ANCHORING_DRAWS = 20
 
 
-def _check_delaunay_parameters(points, margin, spacing, boundary):
-    checks = [("points", points, 4.0, 1000.0), ("margin", margin, 0.0, 2.0), ("spacing", spacing, 0.0, 0.5)]
+def _check_ranges(generator, checks):
+    """ValueError naming the first (name, value, low, high) whose value is not a number
+    in [low, high]."""
     for name, value, low, high in checks:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-            raise ValueError(f"Delaunay generator: {name} must be a number in [{low}, {high}], got {value!r}")
+            raise ValueError(f"{generator} generator: {name} must be a number in [{low}, {high}], got {value!r}")
+
+
+def check_growth_parameters(seeds, capture_radius, step, min_fiber_length):
+    # a step of 0 would grow no tip, for ever; the upper bounds keep a network a network
+    _check_ranges("growth", [("seeds", seeds, 1, 5000), ("capture_radius", capture_radius, 1e-6, 0.5),
+                             ("step", step, 1e-4, 0.5), ("min_fiber_length", min_fiber_length, 0.0, 0.5)])
+    if not isinstance(seeds, int):
+        raise ValueError(f"growth generator: seeds must be an integer, got {seeds!r}")
+
+
+def check_delaunay_parameters(points, margin, spacing, boundary):
+    _check_ranges("Delaunay", [("points", points, 4.0, 1000.0), ("margin", margin, 0.0, 2.0),
+                               ("spacing", spacing, 0.0, 0.5)])
     if boundary not in DELAUNAY_BOUNDARIES:
         raise ValueError(f"Delaunay generator: boundary must be one of {DELAUNAY_BOUNDARIES}, got {boundary!r}")
 
@@ -263,6 +277,7 @@ def growth_network(rng: np.random.Generator, seeds: int = GROWTH_DEFAULTS["seeds
     """Growth network: ``seeds`` nucleation points with random directions, both tips
     advancing ``step`` per round until they reach a face or come within
     ``capture_radius`` of another fiber (then a T-junction on that fiber)."""
+    check_growth_parameters(seeds, capture_radius, step, min_fiber_length)
     centre = rng.uniform(-0.5, 0.5, (seeds, 3))
     direction = rng.standard_normal((seeds, 3))
     direction /= np.linalg.norm(direction, axis=1)[:, None]

@@ -7,11 +7,19 @@ from pathlib import Path
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.networks.generators import DELAUNAY_DEFAULTS, GROWTH_DEFAULTS, delaunay_network, growth_network
+from fenicsfiber.networks.generators import (
+    DELAUNAY_DEFAULTS,
+    GROWTH_DEFAULTS,
+    check_delaunay_parameters,
+    check_growth_parameters,
+    delaunay_network,
+    growth_network,
+)
 from fenicsfiber.networks.measures import orientation_tensor
 from fenicsfiber.networks.network import Network, load_library, save_library
 
 GENERATORS = {"growth": (growth_network, GROWTH_DEFAULTS), "delaunay": (delaunay_network, DELAUNAY_DEFAULTS)}
+_CHECKS = {"growth": check_growth_parameters, "delaunay": check_delaunay_parameters}
 
 #: MODEL.md §3 table: (mean, SD) per property.
 PAPER_STATISTICS = {
@@ -28,13 +36,28 @@ def generate(kind: str, count: int, seed: int, **parameters) -> tuple[list[Netwo
         raise SceneError(f"network type must be one of {sorted(GENERATORS)}, got {kind!r}")
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise SceneError(f"network count must be an integer >= 1, got {count!r}")
-    generator, defaults = GENERATORS[kind]
+    generator, _ = GENERATORS[kind]
+    used = generator_parameters(kind, parameters)
+    rng = np.random.default_rng(seed)
+    try:
+        return [generator(rng, **used) for _ in range(count)], used
+    except ValueError as err:  # a parameter out of range, or no anchored draw
+        raise SceneError(str(err)) from err
+
+
+def generator_parameters(kind: str, parameters: dict) -> dict:
+    """The defaults of generator ``kind`` updated by ``parameters``, checked (SceneError
+    naming the parameter and its allowed range)."""
+    defaults = GENERATORS[kind][1]
     unknown = set(parameters) - set(defaults)
     if unknown:
         raise SceneError(f"unknown {kind} generator parameter(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
     used = {**defaults, **parameters}
-    rng = np.random.default_rng(seed)
-    return [generator(rng, **used) for _ in range(count)], used
+    try:
+        _CHECKS[kind](**used)
+    except ValueError as err:
+        raise SceneError(str(err)) from None
+    return used
 
 
 def generate_library(kind: str, count: int, seed: int, path: str | Path, **parameters) -> Path:

@@ -47,7 +47,7 @@ def parse_fiber_sections(model: str, raw: dict):
             raise SceneError(f"[{present[0]}] is only for model = 'growth' or 'delaunay'")
         return None, None
     from fenicsfiber.networks.fiber_law import FiberParameters
-    from fenicsfiber.networks.library import GENERATORS
+    from fenicsfiber.networks.library import generator_parameters
     from fenicsfiber.networks.model import SolverOptions
     if not isinstance(raw.get("fibers"), dict):
         raise SceneError(f"missing section [fibers] (EfAf, B, volume_fraction, fiber_radius) for model {model!r}")
@@ -67,14 +67,15 @@ def parse_fiber_sections(model: str, raw: dict):
         raise SceneError(f"network.solver: {err}") from None
     except ValueError as err:
         raise SceneError(str(err)) from None
-    unknown = set(spec.generator) - set(GENERATORS[model][1])
-    if unknown:
-        raise SceneError(f"network.generator: unknown key(s) {sorted(unknown)}; allowed: {sorted(GENERATORS[model][1])}")
+    try:
+        generator = generator_parameters(model, spec.generator)
+    except SceneError as err:
+        raise SceneError(f"network.generator: {err}") from None
     # the defaults are spelled out, so that the library cache key and the scene
     # fingerprint change when a default does (else a cached library or a saved run
     # from the old defaults would be reused)
     return fibers, dataclasses.replace(spec, solver=dataclasses.asdict(SolverOptions(**spec.solver)),
-                                       generator={**GENERATORS[model][1], **spec.generator})
+                                       generator=generator)
 
 
 def cache_dir() -> Path:

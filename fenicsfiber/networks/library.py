@@ -18,8 +18,9 @@ from fenicsfiber.networks.generators import (
 from fenicsfiber.networks.measures import orientation_tensor
 from fenicsfiber.networks.network import Network, load_library, save_library
 
-GENERATORS = {"growth": (growth_network, GROWTH_DEFAULTS), "delaunay": (delaunay_network, DELAUNAY_DEFAULTS)}
-_CHECKS = {"growth": check_growth_parameters, "delaunay": check_delaunay_parameters}
+#: kind → (generator, its default parameters, their check)
+GENERATORS = {"growth": (growth_network, GROWTH_DEFAULTS, check_growth_parameters),
+              "delaunay": (delaunay_network, DELAUNAY_DEFAULTS, check_delaunay_parameters)}
 
 #: MODEL.md §3 table: (mean, SD) per property.
 PAPER_STATISTICS = {
@@ -36,7 +37,7 @@ def generate(kind: str, count: int, seed: int, **parameters) -> tuple[list[Netwo
         raise SceneError(f"network type must be one of {sorted(GENERATORS)}, got {kind!r}")
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise SceneError(f"network count must be an integer >= 1, got {count!r}")
-    generator, _ = GENERATORS[kind]
+    generator = GENERATORS[kind][0]
     used = generator_parameters(kind, parameters)
     rng = np.random.default_rng(seed)
     try:
@@ -48,13 +49,13 @@ def generate(kind: str, count: int, seed: int, **parameters) -> tuple[list[Netwo
 def generator_parameters(kind: str, parameters: dict) -> dict:
     """The defaults of generator ``kind`` updated by ``parameters``, checked (SceneError
     naming the parameter and its allowed range)."""
-    defaults = GENERATORS[kind][1]
+    _, defaults, check = GENERATORS[kind]
     unknown = set(parameters) - set(defaults)
     if unknown:
         raise SceneError(f"unknown {kind} generator parameter(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
     used = {**defaults, **parameters}
     try:
-        _CHECKS[kind](**used)
+        check(**used)
     except ValueError as err:
         raise SceneError(str(err)) from None
     return used

@@ -175,8 +175,10 @@ def main():
     args = parser.parse_args()
     # compile once outside the timings
     bench("delaunay", 2, args.seed)
-    results = [bench(kind, args.networks, args.seed, solver) for kind in ("growth", "delaunay")
-               for solver in [None] + ([demo_solver_options(kind)] if demo_solver_options(kind) else [])]
+    results = []
+    for kind in ("growth", "delaunay"):
+        demo = demo_solver_options(kind)
+        results += [bench(kind, args.networks, args.seed, solver) for solver in [None] + ([demo] if demo else [])]
     keys = list(results[0])[2:]
     print(format_table(["quantity"] + [f"{r['type']} ({r['solver']})" for r in results],
                        [[k] + [r[k] for r in results] for k in keys]))

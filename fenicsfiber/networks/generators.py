@@ -166,7 +166,7 @@ def hard_core_points(rng, count: int, low: float, high: float, spacing: float, e
         p = rng.uniform(low, high, 3)
         if outside_unit_cube and np.all(np.abs(p) < 0.5):
             continue
-        near = np.concatenate([others, points[:n]])
+        near = np.concatenate([others, points[:n]]) if spacing > 0.0 else others[:0]
         if len(near) == 0 or np.min(np.sum((near - p) ** 2, axis=1)) >= spacing**2:
             points[n] = p
             n += 1
@@ -238,15 +238,13 @@ def _delaunay_draw(rng, points, margin, spacing, boundary) -> Network:
     edges = np.unique(np.sort(np.concatenate([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]),
                       axis=1), axis=0)
     inside = np.all(np.abs(seeds) < 0.5, axis=1)
+    if boundary == "seed":
+        return clean_network(seeds, edges[np.any(inside[edges], axis=1)])
     nodes = list(seeds)
     fibers = []
     for a, b in edges:
         if inside[a] and inside[b]:
             fibers.append((a, b))
-            continue
-        if boundary == "seed":
-            if inside[a] or inside[b]:
-                fibers.append((a, b))
             continue
         clipped = _clip_segment(seeds[a], seeds[b])
         if clipped is None:

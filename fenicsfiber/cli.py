@@ -4,8 +4,8 @@
 from __future__ import annotations
 
 import argparse
-import ast
 import sys
+import tomllib
 
 from fenicsfiber.errors import ConvergenceError, SceneError
 
@@ -16,9 +16,9 @@ def _overrides(pairs):
         key, sep, value = pair.partition("=")
         if not sep:
             raise SceneError(f"--set expects KEY=VALUE, got {pair!r}")
-        try:
-            out[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
+        try:  # a TOML value, as in the scene file (true, 1e-6, "text", [1, 2]); else the bare text
+            out[key] = tomllib.loads(f"value = {value}")["value"]
+        except tomllib.TOMLDecodeError:
             out[key] = value
     return out
 

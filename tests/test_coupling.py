@@ -8,7 +8,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 
 from fenicsfiber.coupling import NetworkStress, network_assignment
-from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.errors import ConvergenceError, SceneError
 from fenicsfiber.materials import NeoHookean
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
 from fenicsfiber.networks import FiberParameters, Network
@@ -70,12 +70,39 @@ def clamped_left_pulled_right(domain):
     return dirichlet
 
 
+FULL = {"volumetric_integration": "full"}  # the twin's matrix term is at all 8 points
+
+
 def pair(domain, dirichlet=None):
     net = boundary_only_network()
     dirichlet = dirichlet or (lambda V: ([], lambda load: None))
-    coupled = HyperelasticProblem(domain, NetworkStress(domain, CompiledLibrary([net]), FIBERS, MATRIX), dirichlet)
-    twin = HyperelasticProblem(domain, UFLTwin(net, FIBERS, MATRIX), dirichlet)
+    coupled = HyperelasticProblem(domain, NetworkStress(domain, CompiledLibrary([net]), FIBERS, MATRIX), dirichlet,
+                                  parameters=FULL)
+    twin = HyperelasticProblem(domain, UFLTwin(net, FIBERS, MATRIX), dirichlet, parameters=FULL)
     return coupled, twin
+
+
+def test_matrix_term_follows_the_volumetric_rule():
+    """Networks + matrix with reduced minus with full integration equals the neo-Hookean
+    matrix alone with reduced minus with full: the rule acts on the matrix's λ ln J term."""
+    domain = box()
+    library = CompiledLibrary([boundary_only_network()])
+    forces = {}
+    for rule in ("reduced", "full"):
+        for name, material in (("coupled", NetworkStress(domain, library, FIBERS, MATRIX)), ("matrix", MATRIX)):
+            p = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None),
+                                    parameters={"volumetric_integration": rule})
+            p.u.interpolate(lambda X: np.vstack([0.1 * X[0] * X[1], -0.08 * X[1] * X[2], 0.05 * X[0] ** 2]))
+            forces[name, rule] = p.internal_force()
+    coupled = forces["coupled", "reduced"] - forces["coupled", "full"]
+    matrix = forces["matrix", "reduced"] - forces["matrix", "full"]
+    assert matrix.norm() > 1e-3 * forces["matrix", "full"].norm()  # the rules do differ here
+    assert (coupled - matrix).norm() <= 1e-12 * forces["coupled", "full"].norm()
+
+
+def test_stress_without_energy_split_refuses_reduced_integration():
+    with pytest.raises(SceneError, match="volumetric_integration must be 'full'"):
+        HyperelasticProblem(box(), UFLTwin(boundary_only_network(), FIBERS, MATRIX), lambda V: ([], lambda load: None))
 
 
 def test_residual_and_jacobian_match_ufl_twin():
@@ -127,11 +154,11 @@ def delaunay_library():
     return CompiledLibrary(networks)
 
 
-def fa_displacement(comm, library, options=None, steps=2, force=1.0):
+def fa_displacement(comm, library, options=None, steps=2, force=1.0, fibers=FIBERS, parameters=None):
     gel = small_gel(comm)
     dirichlet, loads = gel_traction(gel, force)
-    material = NetworkStress(gel.mesh, library, FIBERS, MATRIX, options)
-    problem = HyperelasticProblem(gel.mesh, material, dirichlet, loads)
+    material = NetworkStress(gel.mesh, library, fibers, MATRIX, options)
+    problem = HyperelasticProblem(gel.mesh, material, dirichlet, loads, parameters)
     solve_load_path(problem, steps=steps, max_cutbacks=2)
     V = problem.V
     blocks = fem.locate_dofs_geometrical(V, gel.top_fa_marker())
@@ -157,3 +184,45 @@ def test_network_failure_cuts_back_then_stops_with_last_state(caplog):
     if MPI.COMM_WORLD.rank == 0:  # each rejected iterate says why
         rejected = [r.getMessage() for r in caplog.records if "macro iterate rejected" in r.getMessage()]
         assert len(rejected) >= 3 and all("network(s) did not converge" in m for m in rejected)
+
+
+def growth_library():
+    networks, _ = generate("growth", 4, seed=9)
+    return CompiledLibrary(networks)
+
+
+GROWTH_FIBERS = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
+GROWTH_SOLVER = SolverOptions(stress_rtol=1e-6, max_iterations=300, fallback_tether=1e-6)
+
+
+def test_network_residual_is_a_function_of_u_alone():
+    """Growth networks are floppy: warm-started from the previous iterate, their stress
+    depended on the sequence of iterates.  Now P(u₁) is the same bit for bit whether
+    u₂ was evaluated in between or not, and commit takes the state of the last one."""
+    domain = box()
+    material = NetworkStress(domain, growth_library(), GROWTH_FIBERS, MATRIX, GROWTH_SOLVER)
+    problem = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None))
+    shapes = [lambda X, a=a: np.vstack([a * X[1], -0.3 * a * X[1], 0 * X[0]]) for a in (0.05, 0.08)]
+    problem.u.interpolate(shapes[0])
+    assert material.update()
+    first = material._P.x.array.copy()
+    problem.u.interpolate(shapes[1])
+    assert material.update()
+    problem.u.interpolate(shapes[0])
+    assert material.update()
+    assert material.evaluations == 3 and np.array_equal(material._P.x.array, first)
+    assert material.update() and material.evaluations == 3  # unchanged u: not evaluated again
+
+
+def test_growth_traction_close_on_one_and_two_ranks():
+    """Growth networks on 1 and 2 ranks.  With every network starting from the committed
+    state the macro residual is a function of u; what still differs is the networks'
+    own convergence: a round-off change of F moves a floppy network's stress by up to its
+    stress_rtol (1e-6), so the bound is 1e-6 (warm starts from the last iterate: 2.4e-6)."""
+    library = growth_library()
+    # the growth demo's macro tolerance: the networks' stress noise stalls Newton near 1e-6 of the load
+    options = dict(options=GROWTH_SOLVER, steps=2, force=3.0, parameters={"petsc_options": {"snes_rtol": 1e-5}})
+    here, _ = fa_displacement(MPI.COMM_WORLD, library, fibers=GROWTH_FIBERS, **options)
+    serial, _ = fa_displacement(MPI.COMM_SELF, library, fibers=GROWTH_FIBERS, **options)
+    assert here > 0
+    assert abs(here - serial) <= 1e-6 * serial

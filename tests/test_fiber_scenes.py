@@ -137,3 +137,15 @@ def test_generator_and_solver_defaults_are_part_of_the_fingerprint(monkeypatch):
     changed = load_scene(DELAUNAY_DEMO)
     assert changed.network.generator["margin"] == defaults["margin"]
     assert changed.fingerprint != scene.fingerprint
+
+
+def test_volumetric_rule_defaults_per_model_and_locking_is_refused():
+    """Fiber models integrate their matrix at the networks' 8 Gauss points unless the scene
+    says otherwise (then honoured: tests/test_coupling.py); the continuum is reduced;
+    full integration of a nearly incompressible matrix is refused at parse time."""
+    assert load_scene(GROWTH_DEMO).solver["volumetric_integration"] == "full"
+    assert load_scene(GROWTH_DEMO, {"solver.volumetric_integration": "reduced"}).solver[
+        "volumetric_integration"] == "reduced"
+    with pytest.raises(SceneError, match="material.nu = 0.4999 >= 0.499"):
+        load_scene(GROWTH_DEMO, {"material.nu": 0.4999})
+    assert load_scene(GROWTH_DEMO, {"material.nu": 0.4999, "solver.volumetric_integration": "reduced"})

@@ -6,7 +6,7 @@ import pytest
 from conftest import central_difference
 from fenicsfiber.networks import FiberParameters, Network
 from fenicsfiber.networks.library import generate
-from fenicsfiber.networks.matrix import cauchy_tangent, first_piola, neo_hookean_kirchhoff
+from fenicsfiber.networks.stress_measures import cauchy_tangent, first_piola
 from fenicsfiber.networks.measures import boundary_forces, microstructure, volume_averaged_stress
 from fenicsfiber.networks.model import (
     CompiledLibrary,
@@ -222,24 +222,22 @@ def test_bad_model_input():
         SolverOptions(rtol=0.0)
 
 
-def test_neo_hookean_and_piola_tangents():
-    rng = np.random.default_rng(2)
-    F = np.eye(3) + 0.2 * rng.standard_normal((2, 3, 3))
-    G, nu = 0.01, 0.49
-    tau, dtau = neo_hookean_kirchhoff(F, G, nu)
-    J = np.linalg.det(F)
-    lam = 2 * G * nu / (1 - 2 * nu)
-    sigma = G / J[:, None, None] * (F @ np.swapaxes(F, 1, 2) - np.eye(3)) + (lam * np.log(J) / J)[:, None, None] * np.eye(3)
-    assert np.allclose(tau / J[:, None, None], sigma, rtol=1e-12)
+def test_piola_tangent_of_network_stress(library):
+    """dP/dF from first_piola(τ, dτ/dF, F) against central differences of P = τ F⁻ᵀ,
+    with τ and dτ/dF from the networks (each evaluation from the committed state)."""
+    kind, lib = library
+    model = NetworkModel(lib, params(kind), [0, 1], TIGHT)
+    F, _ = ramp(model, shear(0.15), steps=5, tangent=False)
+    F = F + 0.01 * np.random.default_rng(2).standard_normal((2, 3, 3))
+    tau, _, dtau, _ = model.evaluate(F, tangent=True)
     P, dP = first_piola(tau, dtau, F)
     h = 1e-6
     for k in range(3):
         for m in range(3):
-            Fp, Fm = F.copy(), F.copy()
-            Fp[:, k, m] += h
-            Fm[:, k, m] -= h
-            fd_tau = (neo_hookean_kirchhoff(Fp, G, nu)[0] - neo_hookean_kirchhoff(Fm, G, nu)[0]) / (2 * h)
-            assert np.allclose(dtau[..., k, m], fd_tau, atol=1e-8)
-            fd_P = (first_piola(*neo_hookean_kirchhoff(Fp, G, nu), Fp)[0]
-                    - first_piola(*neo_hookean_kirchhoff(Fm, G, nu), Fm)[0]) / (2 * h)
-            assert np.allclose(dP[..., k, m], fd_P, atol=1e-8)
+            pair = []
+            for sign in (1.0, -1.0):
+                Fh = F.copy()
+                Fh[:, k, m] += sign * h
+                pair.append(first_piola(model.evaluate(Fh)[0], dtau, Fh)[0])
+            fd = (pair[0] - pair[1]) / (2 * h)
+            assert np.allclose(dP[..., k, m], fd, rtol=1e-4, atol=1e-6 * np.abs(dP).max())

@@ -153,3 +153,40 @@ def test_limit_point_under_compression_is_passed_along_negative_curvature():
         steps.append(report.iterations[0])
         model.commit()
     assert max(steps) <= 60  # measured: 20 at the limit point (was 610 and a failure)
+
+
+def dense_hessian(network, pos, fibers):
+    """The exact network Hessian at node positions ``pos``, dense, from the fiber law."""
+    from fenicsfiber.networks.energy_terms import assemble
+    from fenicsfiber.networks.symbolic import analyse
+
+    pattern = analyse(network)
+    g, A, A_mod = np.zeros(pattern.ndof), np.zeros(len(pattern.rowidx)), np.zeros(len(pattern.rowidx))
+    assemble(pos, network.fibers.astype(np.int64), network.lengths, fibers.EfAf, fibers.B, pattern.node_dof,
+             pattern.fiber_map, g, A, A_mod)
+    H = np.zeros((pattern.ndof, pattern.ndof))
+    for j in range(pattern.ndof):
+        H[pattern.rowidx[pattern.colptr[j]:pattern.colptr[j + 1]], j] = A[pattern.colptr[j]:pattern.colptr[j + 1]]
+    return H + np.tril(H, -1).T
+
+
+def test_converged_states_are_minima_not_saddles(growth):
+    """Under compression floppy growth networks reach saddles (measured before: two
+    eigenvalues −1.3e-7 of the largest, at stretch 0.9); the solver leaves them along
+    negative curvature, counts the escapes, and every accepted state's Hessian has no
+    eigenvalue below round-off (−1e-9 of the largest)."""
+    from fenicsfiber.networks.model import deformed_positions
+
+    params = fibers(0.2)
+    model = NetworkModel(growth, params, np.arange(4), SolverOptions(stress_rtol=1e-6, max_iterations=300))
+    escapes = 0
+    for s in np.linspace(1.0, 0.9, 6)[1:]:
+        F = np.tile(np.diag([s, s**-0.5, s**-0.5]), (4, 1, 1))
+        _, _, _, report = model.evaluate(F, tangent=True)
+        model.commit()
+        escapes += report.saddle_escapes.sum()
+        for point in range(4):
+            eigenvalues = np.linalg.eigvalsh(dense_hessian(growth.networks[point],
+                                                           deformed_positions(model, point, F[point]), params))
+            assert eigenvalues[0] >= -1e-9 * eigenvalues[-1], (s, point, eigenvalues[:3])
+    assert escapes > 0

@@ -3,9 +3,11 @@ import pytest
 import ufl
 from dolfinx import fem, mesh as dmesh
 from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+from petsc4py import PETSc
 
 from conftest import affine
-from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.errors import ConvergenceError, SceneError
 from fenicsfiber.materials import NeoHookean, Yeoh
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
@@ -139,11 +141,20 @@ class FakeProblem:
         def __init__(self):
             self.x = FakeProblem._X()
 
+    max_iterations = 25
+    diagnosis = None
+
     def __init__(self, max_increment):
         self.u = self._U()
         self.max_increment = max_increment
         self.load_factor = 0.0
         self.converged_at = 0.0
+
+    def rollback(self):
+        pass
+
+    def describe_state(self):
+        return f"stand-in at {self.converged_at}"
 
     def set_load(self, load):
         self.load_factor = load
@@ -172,7 +183,7 @@ def test_cutback_recovers_and_reaches_full_load():
 
 def test_cutback_gives_up_with_last_converged_state():
     problem = FakeProblem(max_increment=0.01)
-    with pytest.raises(ConvergenceError, match="cut-backs") as err:
+    with pytest.raises(ConvergenceError, match="cut-back") as err:
         solve_load_path(problem, steps=2, max_cutbacks=2)
     assert err.value.last_converged_load == 0.0
     assert np.all(problem.u.x.array == 0.0)
@@ -183,7 +194,7 @@ def test_a_load_that_always_fails_is_not_approached_forever():
     shrink without end; the floor nominal/2^max_cutbacks stops the run instead."""
     problem = FakeProblem(max_increment=1.0)
     problem.solve_at_full_load = False
-    with pytest.raises(ConvergenceError, match="cut-backs") as err:
+    with pytest.raises(ConvergenceError, match="cut-back") as err:
         solve_load_path(problem, steps=2, max_cutbacks=3)
     assert 0.9 < err.value.last_converged_load < 1.0
     assert problem.u.x.array[0] == err.value.last_converged_load
@@ -199,3 +210,100 @@ def test_real_solver_failure_keeps_last_converged_state():
     assert err.value.last_converged_load == 0.0
     assert np.all(problem.u.x.array == 0.0)
     problem.destroy()
+
+
+# --- scale-aware convergence, globalisation, options ------------------------------------
+
+def fa_mean_displacement(problem, gel):
+    V = problem.V
+    blocks = fem.locate_dofs_geometrical(V, gel.top_fa_marker())
+    blocks = blocks[blocks < V.dofmap.index_map.size_local]
+    u = np.linalg.norm(problem.u.x.array.reshape(-1, 3)[blocks], axis=1)
+    comm = gel.mesh.comm
+    return comm.allreduce(u.sum(), op=MPI.SUM) / comm.allreduce(len(u), op=MPI.SUM)
+
+
+def traction_run(force, material=Yeoh(), steps=5, gel=None, parameters=None):
+    gel = gel or small_gel()
+    dirichlet, loads = gel_traction(gel, force)
+    problem = HyperelasticProblem(gel.mesh, material, dirichlet, loads, parameters)
+    history = solve_load_path(problem, steps=steps)
+    u = fa_mean_displacement(problem, gel)
+    problem.destroy()
+    return u, history
+
+
+def test_stiffness_and_force_scaled_together_give_the_same_displacement():
+    """Every modulus ×1000 with the force ×1000 is the same problem in other units: the
+    displacement agrees to ≤ 1e-8 (a fixed absolute tolerance stalled, or stopped early)."""
+    base, _ = traction_run(6.0)
+    stiff = Yeoh(C10=130.0, C20=120.0, C30=125.0, nu=0.49)
+    scaled, _ = traction_run(6000.0, stiff)
+    assert abs(scaled - base) <= 1e-8 * base
+    # the same stiffness at the paper's force is the paper's stiffness at force / 1000, exactly
+    small, _ = traction_run(6.0e-3)
+    stiff_only, _ = traction_run(6.0, stiff)
+    assert abs(stiff_only - small) <= 1e-8 * small
+
+
+def test_tiny_forces_scale_linearly():
+    """Force ×1e-6 and ×1e-7 (and 1e-9 nN in all): displacement / force agrees to ≤ 1e-6.
+    (With snes_atol = 1e-10 nN the 1e-9 nN run stopped at once, 20 % off.)"""
+    ratios = [traction_run(force)[0] / force for force in (6.0e-6, 6.0e-7, 1e-9)]
+    assert max(ratios) - min(ratios) <= 1e-6 * ratios[0]
+
+
+def test_large_force_is_path_independent():
+    """30× the cell force on the coarse gel: 2 and 5 load steps reach the same state
+    (hyperelastic: the answer may not depend on the load path beyond the tolerance)."""
+    coarse = lambda: build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0))  # noqa: E731
+    two, _ = traction_run(180.0, steps=2, gel=coarse())
+    five, history = traction_run(180.0, steps=5, gel=coarse())
+    assert history[-1].load_factor == pytest.approx(1.0) and two > 5.0
+    assert abs(two - five) <= 1e-8 * five
+
+
+def test_newton_step_that_inverts_elements_is_damped():
+    """A full Newton step from rest under 30× the force would invert elements at the focal
+    adhesion: the step is halved instead, and ``diagnosis`` says where."""
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 180.0)
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
+    seen = []
+    problem._snes.setMonitor(lambda snes, it, norm: seen.append(norm))
+    problem.set_load(0.3)
+    problem.solve()
+    assert problem.diagnosis is not None and "inverts elements" in problem.diagnosis
+    assert all(np.isfinite(seen))  # no iterate with an inverted element was ever evaluated
+    problem.destroy()
+
+
+def test_failure_message_names_the_most_distorted_element():
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 180.0)
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads, {"petsc_options": {"snes_max_it": 3}})
+    with pytest.raises(ConvergenceError, match=r"min det F = [0-9.e-]+ in the cell centred at \(") as err:
+        solve_load_path(problem, steps=1, max_cutbacks=2)
+    assert err.value.last_converged_load < 1.0
+    problem.destroy()
+
+
+def test_petsc_options_do_not_leak_into_the_next_problem():
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 6.0)
+    first = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads,
+                                {"petsc_options": {"snes_divergence_tolerance": 5.0}})
+    second = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
+    assert first._snes.getDivergenceTolerance() == 5.0
+    assert second._snes.getDivergenceTolerance() != 5.0
+    assert not any(key.startswith("fenicsfiber_") for key in PETSc.Options().getAll())
+    first.destroy()
+    second.destroy()
+
+
+def test_full_integration_of_a_nearly_incompressible_material_is_refused():
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 6.0)
+    with pytest.raises(SceneError, match=r"material.nu = 0.4999 >= 0.499 .*locks"):
+        HyperelasticProblem(gel.mesh, Yeoh(nu=0.4999), dirichlet, loads, {"volumetric_integration": "full"})
+    HyperelasticProblem(gel.mesh, Yeoh(nu=0.4999), dirichlet, loads).destroy()  # reduced: fine

@@ -116,7 +116,8 @@ def test_partition_independent_fa_displacement(shared_tmp):
     if MPI.COMM_WORLD.size > 1:
         other = run_traction(scene, MPI.COMM_SELF, progress=False)["fa_displacement_mean_um"]
     else:  # serial run: compare against the same scene on two ranks
-        args = " ".join(f"--set {k}={v!r}" for k, v in overrides.items())
+        args = " ".join(f"--set {k}={str(v).lower() if isinstance(v, bool) else repr(v)}"
+                        for k, v in overrides.items())
         cmd = (f"{REPO}/.venv/bin/mpirun -n 2 {sys.executable} -m fenicsfiber run {SWEEP} --quiet "
                f"{args} --set output.directory='{shared_tmp}/two'")
         done = subprocess.run(cmd, shell=True, capture_output=True, text=True, timeout=600, env=clean_env())

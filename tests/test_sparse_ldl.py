@@ -1,5 +1,5 @@
-"""Sparse LDLᵀ of network Hessians against dense numpy: solves, minimum-norm zero modes,
-negative curvature, and the multi-column solve against the single one."""
+"""Sparse LDLᵀ of network Hessians against dense numpy: solves, what a solve returns
+along zero modes, negative curvature, and the multi-column solve against the single one."""
 
 import numpy as np
 import pytest
@@ -91,6 +91,34 @@ def test_zero_mode_is_left_out_of_the_solve(pattern):
     solve(pattern.colptr, pattern.rowidx, L, signs, x)
     assert x[0] == 0.0
     assert np.allclose(x, np.linalg.pinv(A) @ b, rtol=1e-9, atol=1e-11)
+
+
+def test_null_vector_off_the_coordinates_gives_a_solution_not_the_minimum_norm_one(pattern):
+    """A = P M P with P = I − v vᵀ, v a unit null vector spread over the first node's three
+    dofs (so A keeps the node-by-node pattern): the factor drops one pivot; a solve of a
+    consistent b returns a solution of A x = b with (L̃ᵀ x)_j = 0 at the dropped pivot j,
+    which differs from the minimum-norm pinv(A) b along v alone."""
+    rng = np.random.default_rng(5)
+    M = dense(pattern, matrix_on_pattern(pattern, rng, shift=80.0))
+    v = np.zeros(pattern.ndof)
+    v[:3] = rng.standard_normal(3)
+    v /= np.linalg.norm(v)
+    P = np.eye(pattern.ndof) - np.outer(v, v)
+    A = P @ M @ P
+    vals = np.array([A[pattern.rowidx[t], j] for j in range(pattern.ndof)
+                     for t in range(pattern.colptr[j], pattern.colptr[j + 1])])
+    assert np.allclose(dense(pattern, vals), A, atol=1e-12)  # A lies on the pattern
+    ok, L, signs = factor(pattern, vals, False)
+    dropped = np.flatnonzero(signs == 0.0)
+    assert ok and len(dropped) == 1 and dropped[0] < 3
+    b = A @ rng.standard_normal(pattern.ndof)  # in the range of A
+    x = b.copy()
+    solve(pattern.colptr, pattern.rowidx, L, signs, x)
+    assert np.allclose(A @ x, b, atol=1e-9 * np.abs(b).max())
+    minimum_norm = np.linalg.pinv(A) @ b
+    difference = x - minimum_norm
+    assert abs(v @ x) > 1e-3 * np.linalg.norm(x)  # not the minimum-norm solution ...
+    assert np.allclose(difference, (v @ difference) * v, atol=1e-9 * np.abs(x).max())  # ... but off it along v only
 
 
 @pytest.mark.parametrize("shift", [80.0, 2.0])

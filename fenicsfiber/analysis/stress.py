@@ -15,6 +15,7 @@ from dolfinx import fem
 from dolfinx.la import InsertMode
 
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+from fenicsfiber.problem.protocols import QuadraturePointMaterial
 
 
 def max_principal(sigma: np.ndarray) -> np.ndarray:
@@ -34,7 +35,10 @@ class StressSampler:
         q1 = basix.create_element(basix.ElementFamily.P, basix.CellType.hexahedron, 1)
         shape_at_gauss = q1.tabulate(0, self.points)[0, :, :, 0]  # (points, nodes)
         self._extrapolate = np.linalg.inv(shape_at_gauss)
-        if hasattr(problem.material, "cauchy_gauss"):  # stresses supplied at the Gauss points
+        # stresses supplied at the Gauss points, and / or a UFL energy (a fiber model's matrix)
+        self._supplied = isinstance(problem.material, QuadraturePointMaterial)
+        self._full = self._reduced = None
+        if problem.energy_full is None:
             return
         centre = np.full((1, 3), 0.5)
         sigma_full, sigma_reduced = problem.cauchy_stress_parts()
@@ -45,11 +49,13 @@ class StressSampler:
     def gauss(self) -> np.ndarray:
         """σ at the Gauss points: array (owned cells, 8, 3, 3)."""
         n = len(self.cells)
-        if hasattr(self.problem.material, "cauchy_gauss"):
-            return self.problem.material.cauchy_gauss().reshape(n, -1, 3, 3)
-        full = self._full.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
-        reduced = self._reduced.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
-        return full + reduced
+        sigma = np.zeros((n, len(self.points), 3, 3))
+        if self._supplied:
+            sigma += self.problem.material.cauchy_gauss().reshape(n, -1, 3, 3)
+        if self._full is not None:
+            sigma += self._full.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
+            sigma += self._reduced.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
+        return sigma
 
     def cell_average(self, gauss: np.ndarray) -> np.ndarray:
         return gauss.mean(axis=1)

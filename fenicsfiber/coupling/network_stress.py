@@ -3,9 +3,11 @@
 The macro deformation gradient F = I + ∇u is evaluated at the 2×2×2 Gauss points of
 each owned hexahedron with one compiled ``fem.Expression``; the network kernel turns
 it into the first Piola–Kirchhoff stress P = τ F⁻ᵀ and dP/dF (static condensation),
-plus the neo-Hookean matrix term, written into quadrature-space functions that the
-residual ∫ P : ∇v dx and Jacobian ∫ (dP/dF : ∇δu) : ∇v dx use.  ``update()`` runs
-once per Newton iterate, inside the SNES residual callback.
+written into quadrature-space functions that the residual ∫ P : ∇v dx and Jacobian
+∫ (dP/dF : ∇δu) : ∇v dx use.  ``update()`` runs once per Newton iterate, inside the
+SNES residual callback (again at an unchanged u it is free).  The neo-Hookean matrix
+term is a UFL energy that HyperelasticProblem adds with the scene's volumetric rule
+(``matrix``); it is not part of these quadrature functions.
 
 Macro balance solved: div σ = 0 with σ the volume-averaged network stress plus the
 matrix term; the boundary correction term of volume averaging is neglected, as is
@@ -29,6 +31,7 @@ from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 _log = logging.getLogger(__name__)
 
 
+
 def network_assignment(original_cells: np.ndarray, points: int, library_size: int, seed: int = 0) -> np.ndarray:
     """Library index of the network at each (cell, point), from the cell's original
     (input) index and the point index only, so it does not depend on the partition."""
@@ -44,9 +47,10 @@ def network_assignment(original_cells: np.ndarray, points: int, library_size: in
 
 
 class NetworkStress:
-    """Stress supplier for HyperelasticProblem: one network per Gauss point.
+    """Stress supplier for HyperelasticProblem (a ``QuadraturePointMaterial``): one
+    network per Gauss point.
 
-    ``matrix`` is a NeoHookean (kPa) added at the macro scale, or None."""
+    ``matrix`` is a NeoHookean (kPa) that the problem adds at the macro scale, or None."""
 
     def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0):
         from fenicsfiber.networks.model import NetworkModel
@@ -68,8 +72,11 @@ class NetworkStress:
         self.failures = []
         self.last_report = None
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
+        self._saddle_escapes = 0  # over the committed steps: saddles the network solver left
         self._seconds = np.zeros(3)  # this rank's time in: F expression, network kernel, everything in update
         self.evaluations = 0
+        self._evaluated_F = None  # F of the last update (the micro state is a function of it)
+        self._evaluated_ok = False
 
     # --- forms ---------------------------------------------------------------
     def forms(self, u, v, du):
@@ -84,12 +91,17 @@ class NetworkStress:
         return self._F.eval(self.domain, self.cells).reshape(-1, 3, 3)
 
     def update(self) -> bool:
-        """Recompute P and dP/dF at the current u; False (on every rank) if any network failed."""
-        from fenicsfiber.networks.matrix import first_piola, neo_hookean_kirchhoff
+        """Recompute P and dP/dF at the current u; False (on every rank) if any network
+        failed.  Each network starts from its committed state, so the result is a function
+        of u alone, and a second call at the same u returns the first one's answer."""
+        from fenicsfiber.networks.stress_measures import first_piola
 
         started = time.perf_counter()
         F = self.deformation_gradient()
         evaluated = time.perf_counter()
+        unchanged = self._evaluated_F is not None and np.array_equal(F, self._evaluated_F)
+        if self.domain.comm.allreduce(int(unchanged), op=MPI.MIN):
+            return self._evaluated_ok
         admissible = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
         self.failures = []
         if admissible:
@@ -100,14 +112,12 @@ class NetworkStress:
         self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
         inadmissible, failed = self.domain.comm.allreduce(
             np.array([int(not admissible), len(self.failures)]), op=MPI.SUM)
-        if inadmissible or failed:
-            if self.domain.comm.rank == 0:  # why the step is about to be cut back
+        self._evaluated_F, self._evaluated_ok = F, not (inadmissible or failed)
+        if not self._evaluated_ok:
+            if self.domain.comm.rank == 0:  # why the iterate is about to be rejected
                 _log.warning("macro iterate rejected: %s", f"{failed} network(s) did not converge"
                              if failed else "F non-finite or det F <= 0 at some Gauss point")
             return False
-        if self.matrix is not None:
-            tau_m, dtau_m = neo_hookean_kirchhoff(F, self.matrix.G, self.matrix.nu)
-            tau, dtau = tau + tau_m, dtau + dtau_m
         self._sigma = tau / np.linalg.det(F)[:, None, None]
         P, dP = first_piola(tau, dtau, F)
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
@@ -116,13 +126,15 @@ class NetworkStress:
         return True
 
     def cauchy_gauss(self) -> np.ndarray:
-        """Total Cauchy stress (kPa) at the Gauss points of the owned cells, from the last update."""
+        """The networks' Cauchy stress (kPa) at the Gauss points of the owned cells, from
+        the last update (without the matrix term, which the problem integrates)."""
         return self._sigma
 
     def commit(self) -> None:
         self.model.commit()
         report = self.last_report
         self._regularised.append(0 if report is None else int(report.regularised.sum()))
+        self._saddle_escapes += 0 if report is None else int(report.saddle_escapes.sum())
 
     def solver_summary(self) -> dict:
         """Over the committed steps (all ranks): the largest fraction of networks that
@@ -138,9 +150,11 @@ class NetworkStress:
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
                 # assembly, the linear solves and output)
                 "network_evaluations": self.evaluations,
+                "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
                 "time_deformation_gradient_s": float(seconds[0]),
                 "time_network_kernel_s": float(seconds[1]),
                 "time_stress_update_s": float(seconds[2])}
 
     def rollback(self) -> None:
         self.model.rollback()
+        self._evaluated_F = None  # the trial state is gone

@@ -54,7 +54,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                    dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
                    rtol, atol, stress_rtol, tether, fallback_tether, max_it, x_state, x_ptr, sens_state, F_last,
                    has_sens, predictor, prefer_tether,
-                   want_tangent, tau, dtau, codes, iterations, residuals):
+                   want_tangent, tau, dtau, codes, iterations, residuals, escapes):
     """All quadrature points in parallel; each has its own interior positions in x_state."""
     for qp in prange(F.shape[0]):
         k = network_of_point[qp]
@@ -85,21 +85,22 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                 x_int[:] = x_start
         if not used_sensitivity:
             affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-        code, it, res = NOT_CONVERGED, 0, np.inf
+        code, it, res, esc = NOT_CONVERGED, 0, np.inf, 0
         # a network that once needed the fallback tether goes straight to it (the plain
         # attempts would fail again, at great cost)
         plain = not (prefer_tether[qp] and fallback_tether > tether)
         if plain:
-            code, it, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+            code, it, res, esc = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
                                                  tau[qp], dtau[qp], want_tangent)
             if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
                 x_int[:] = x_start
                 affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-                code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                code, it2, res, esc2 = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
                                                  tau[qp], dtau[qp], want_tangent)
                 it += it2
+                esc += esc2
             if code != CONVERGED and strain_size(F_last[qp]) > STRAIN_FLOOR:
                 # continuation: F_last → F in sub-increments from the last state (useless
                 # from the unstrained state: there the network problem is scale-invariant)
@@ -113,10 +114,11 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                     affine_increment(x_int, Xk, dofs, F_sub, F_prev)
                     F_prev[:, :] = F_sub
                     last = want_tangent and sub == SUBSTEPS
-                    code, it2, res = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+                    code, it2, res, esc2 = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
                                                  tau[qp], dtau[qp], last)
                     it += it2
+                    esc += esc2
                     if code != CONVERGED:
                         break
         strength = fallback_tether
@@ -128,17 +130,18 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
             # (or creeps along near-mechanisms without end); ten times stiffer each retry
             x_int[:] = x_start
             affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
-            code, it2, res = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
+            code, it2, res, esc2 = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                 nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, strength, FALLBACK_ITERATIONS * max_it, x_int, predictor, sens,
                                              tau[qp], dtau[qp], want_tangent)
             it += it2
+            esc += esc2
             strength *= 10.0
             if code == CONVERGED:
                 code = REGULARISED
                 break
         if code != CONVERGED and code != REGULARISED:  # keep the last converged positions, not a failed iterate
             x_int[:] = x_start
-        codes[qp], iterations[qp], residuals[qp] = code, it, res
+        codes[qp], iterations[qp], residuals[qp], escapes[qp] = code, it, res, esc
         if code == REGULARISED:
             prefer_tether[qp] = True
         if code == CONVERGED or code == REGULARISED:

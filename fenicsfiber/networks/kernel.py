@@ -21,6 +21,9 @@ energy U = Σ_f ∫ T dl is minimised by Newton's method with safeguards for flo
 - an Armijo backtracking line search on the energy change, summed fiber by fiber as
   ∫ T dl with each Δl computed from the step itself (U_new − U_old cancels near
   convergence, and so does l₁ − l₀);
+- a converged state whose exact Hessian has a negative pivot beyond SADDLE_PIVOT of its
+  diagonal (its LDLᵀ inertia, from the factor the tangent needs anyway) is a saddle: the
+  solver steps along its most negative curvature and converges again (counted);
 - optionally springs (``tether`` × EfAf) from the interior nodes to F X, which make
   the floppy problem well posed; as ``fallback_tether`` only for a last retry, whose
   result is reported as REGULARISED.
@@ -81,8 +84,8 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF.
 
     Each step: exact Newton where the Hessian is positive semidefinite, else the
-    modified (compressed-fiber geometric stiffness dropped) one; pseudo-inverse
-    along zero modes; backtracking until the fiber-wise energy change meets Armijo."""
+    modified (compressed-fiber geometric stiffness dropped) one; no step component
+    along dropped (zero) pivots; backtracking until the fiber-wise energy change meets Armijo."""
     ndof = len(colptr) - 1
     nnz = len(rowidx)
     pos = np.empty((X.shape[0], 3))
@@ -108,114 +111,144 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     it = 0
     code = NOT_CONVERGED
     res = np.inf
-    while True:
-        tmax = assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod)
-        add_tether(pos, X, node_dof, F, kt, g, A, A_mod, colptr)
-        res = 0.0
-        for i in range(ndof):
-            res = max(res, abs(g[i]))
-        if not np.isfinite(res):
-            code = NON_FINITE
-            break
-        if res <= force_floor + rtol * tmax:
-            code = CONVERGED
-            break
-        if it >= max_it:
-            break
-        Lv[:] = A
-        exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
-        if not exact and it > 0 and (t <= STALLED_STEP or it % CURVATURE_EVERY == 0):
-            # indefinite and cut back, or indefinite for CURVATURE_EVERY steps: past a limit
-            # point (buckling) the modified-Hessian steps know nothing of the unstable
-            # direction and crawl downhill; step along the most negative curvature instead
+    escapes = 0
+    factored = False  # Lv is the exact Hessian's EXACT_PIVOT factor at the accepted state
+    while True:  # re-entered after a saddle escape
+        while True:
+            tmax = assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod)
+            add_tether(pos, X, node_dof, F, kt, g, A, A_mod, colptr)
+            res = 0.0
+            for i in range(ndof):
+                res = max(res, abs(g[i]))
+            if not np.isfinite(res):
+                code = NON_FINITE
+                break
+            if res <= force_floor + rtol * tmax:
+                code = CONVERGED
+                break
+            if it >= max_it:
+                break
             Lv[:] = A
-            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
-            if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
-                                        EfAf, B, step, x_try):
+            exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
+            if not exact and it > 0 and (t <= STALLED_STEP or it % CURVATURE_EVERY == 0):
+                # indefinite and cut back, or indefinite for CURVATURE_EVERY steps: past a limit
+                # point (buckling) the modified-Hessian steps know nothing of the unstable
+                # direction and crawl downhill; step along the most negative curvature instead
+                Lv[:] = A
+                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+                if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
+                                            EfAf, B, step, x_try):
+                    for i in range(ndof):
+                        x_try[i] = x_int[i] + step[i]
+                    positions(F, X, node_dof, x_try, trial)
+                    x_int[:] = x_try
+                    pos[:] = trial
+                    it += 1
+                    t = 1.0
+                    reusable = False
+                    continue
+                Lv[:] = A
+                exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
+            if not exact and res <= SADDLE_SWITCH * tmax:
+                # near an equilibrium that still has a few unstable (buckling) modes, the
+                # modified Hessian converges only linearly: try the exact, indefinite Newton
+                # step and take it when it halves the force residual
+                Lv[:] = A
+                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+                for i in range(ndof):
+                    step[i] = -g[i]
+                _solve(colptr, rowidx, Lv, signs, step)
+                if _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
+                    code = CONVERGED
+                    reusable = True
+                    break
                 for i in range(ndof):
                     x_try[i] = x_int[i] + step[i]
                 positions(F, X, node_dof, x_try, trial)
-                x_int[:] = x_try
-                pos[:] = trial
-                it += 1
-                t = 1.0
-                reusable = False
-                continue
-            Lv[:] = A
-            exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
-        if not exact and res <= SADDLE_SWITCH * tmax:
-            # near an equilibrium that still has a few unstable (buckling) modes, the
-            # modified Hessian converges only linearly: try the exact, indefinite Newton
-            # step and take it when it halves the force residual
-            Lv[:] = A
-            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+                r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work[:ndof])
+                work[:ndof] = 0.0  # the factorisation expects its scratch zero
+                if r_try <= 0.5 * res:  # False for NaN
+                    x_int[:] = x_try
+                    pos[:] = trial
+                    it += 1
+                    reusable = False  # the step may be long along near-mechanisms
+                    continue
+            if not exact:
+                Lv[:] = A_mod
+                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
             for i in range(ndof):
                 step[i] = -g[i]
             _solve(colptr, rowidx, Lv, signs, step)
-            if _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
-                code = CONVERGED
-                reusable = True
-                break
-            for i in range(ndof):
-                x_try[i] = x_int[i] + step[i]
-            positions(F, X, node_dof, x_try, trial)
-            r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work[:ndof])
-            work[:ndof] = 0.0  # the factorisation expects its scratch zero
-            if r_try <= 0.5 * res:  # False for NaN
-                x_int[:] = x_try
-                pos[:] = trial
-                it += 1
-                reusable = False  # the step may be long along near-mechanisms
-                continue
-        if not exact:
-            Lv[:] = A_mod
-            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
-        for i in range(ndof):
-            step[i] = -g[i]
-        _solve(colptr, rowidx, Lv, signs, step)
-        slope = 0.0
-        for i in range(ndof):
-            slope += g[i] * step[i]
-        if exact and _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
-            code = CONVERGED
-            reusable = True  # Lv is the exact factorisation at this very state
-            break
-        if not slope < 0.0:  # no descent left along this factorisation: steepest descent
-            for i in range(ndof):
-                step[i] = -g[i] / (abs(A_mod[colptr[i]]) + 1e-300)
             slope = 0.0
             for i in range(ndof):
                 slope += g[i] * step[i]
-        t = 1.0
-        for _ in range(40):
+            if exact and _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
+                code = CONVERGED
+                reusable = True  # Lv is the exact factorisation at this very state
+                break
+            if not slope < 0.0:  # no descent left along this factorisation: steepest descent
+                for i in range(ndof):
+                    step[i] = -g[i] / (abs(A_mod[colptr[i]]) + 1e-300)
+                slope = 0.0
+                for i in range(ndof):
+                    slope += g[i] * step[i]
+            t = 1.0
+            for _ in range(40):
+                for i in range(ndof):
+                    x_try[i] = t * step[i]
+                dU, size = energy_change(pos, x_try, X, node_dof, fibers, L, EfAf, B, F, kt)
+                if np.isfinite(dU) and (dU <= 1e-4 * t * slope or (t == 1.0 and abs(dU) <= 1e-13 * size)):
+                    break  # Armijo, or a full step whose energy change is below round-off
+                t *= 0.5
             for i in range(ndof):
-                x_try[i] = t * step[i]
-            dU, size = energy_change(pos, x_try, X, node_dof, fibers, L, EfAf, B, F, kt)
-            if np.isfinite(dU) and (dU <= 1e-4 * t * slope or (t == 1.0 and abs(dU) <= 1e-13 * size)):
-                break  # Armijo, or a full step whose energy change is below round-off
-            t *= 0.5
+                x_try[i] = x_int[i] + t * step[i]
+            positions(F, X, node_dof, x_try, trial)
+            x_int[:] = x_try
+            pos[:] = trial
+            it += 1
+            moved = 0.0
+            for i in range(ndof):
+                moved = max(moved, abs(step[i]))
+            # the factorisation before a full exact step serves the tangent only when the
+            # step was tiny: near-mechanism components make "converged" steps long
+            reusable = exact and t == 1.0 and moved <= REUSE_STEP
+        if code != CONVERGED:
+            break
+        # the inertia of the exact Hessian at the accepted state (its factor also serves
+        # the tangent): a saddle beyond SADDLE_PIVOT is not an equilibrium to keep, a lower
+        # minimum lies along its negative curvature
+        if not (reusable and drop_tol == EXACT_PIVOT):
+            Lv[:] = A
+            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, EXACT_PIVOT, True)
+        factored = True
+        saddle = False
+        for j in range(ndof):
+            if signs[j] < 0.0 and Lv[colptr[j]] ** 2 > SADDLE_PIVOT * abs(A[colptr[j]]):
+                saddle = True
+                break
+        if not saddle or escapes >= MAX_SADDLE_ESCAPES or it >= max_it:
+            break
+        if not _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
+                                        EfAf, B, step, x_try):
+            break  # no lower energy along it within the step: a saddle as flat as round-off
         for i in range(ndof):
-            x_try[i] = x_int[i] + t * step[i]
+            x_try[i] = x_int[i] + step[i]
         positions(F, X, node_dof, x_try, trial)
         x_int[:] = x_try
         pos[:] = trial
         it += 1
-        moved = 0.0
-        for i in range(ndof):
-            moved = max(moved, abs(step[i]))
-        # the factorisation before a full exact step serves the tangent only when the
-        # step was tiny: near-mechanism components make "converged" steps long
-        reusable = exact and t == 1.0 and moved <= REUSE_STEP
-    if code == CONVERGED and (want_tangent or want_sensitivity) and not (reusable and drop_tol == EXACT_PIVOT):
-        # the exact Hessian at the converged state; after a full exact Newton step the
-        # factorisation of that step is reused instead (off by O(last step)).  The tangent
-        # keeps every soft mode: only exact mechanisms are dropped from it
-        Lv[:] = A
-        _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, EXACT_PIVOT, True)
+        escapes += 1
+        t = 1.0
+        reusable = False
+        factored = False
+        code = NOT_CONVERGED
+    # the tangent uses the saddle check's factor: the exact Hessian at the converged state,
+    # or after a full exact Newton step of negligible length the factorisation of that step
+    # (off by O(last step)).  It keeps every soft mode: only exact mechanisms are dropped
     _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
-                        tau, dtau, sens, code == CONVERGED and want_tangent,
-                        code == CONVERGED and want_sensitivity)
-    return code, it, res
+                        tau, dtau, sens, code == CONVERGED and factored and want_tangent,
+                        code == CONVERGED and factored and want_sensitivity)
+    return code, it, res, escapes
 
 
 @njit(cache=True)
@@ -371,6 +404,15 @@ SADDLE_SWITCH = 1e-2
 #: limit point: the next step follows negative curvature.
 STALLED_STEP = 0.125
 CURVATURE_EVERY = 10
+
+#: A converged state whose exact Hessian has a negative pivot beyond this fraction of its
+#: diagonal is a saddle, not an equilibrium to keep: the solver steps along the most
+#: negative curvature and converges again, at most MAX_SADDLE_ESCAPES times (counted and
+#: reported).  Measured case: a growth network in compression 0.9 accepted at a saddle
+#: with two eigenvalues −1.3e-7 of the largest; the minimum below it differs in stress
+#: by 1.8e-3.  Pivots within EXACT_PIVOT..SADDLE_PIVOT are round-off-flat and accepted.
+SADDLE_PIVOT = 1e-8
+MAX_SADDLE_ESCAPES = 5
 
 #: Negative pivots tried for the direction of most negative curvature, and the largest
 #: node move (nondimensional) of that step before its line search.

@@ -1,9 +1,12 @@
 """Batched network constitutive model: one network per quadrature point (kPa, nondimensional F).
 
 ``NetworkModel.evaluate(F)`` equilibrates every point's network in parallel (numba
-prange) and returns τ = Jσ, σ and, on request, the consistent tangent dτ/dF.  Each
-point keeps its interior node positions; ``commit()`` after a converged macro
-step, ``rollback()`` after a cut-back.
+prange) and returns τ = Jσ, σ and, on request, the consistent tangent dτ/dF.  It
+implements ``fenicsfiber.problem.protocols.MicroscaleModel``: every evaluation starts
+from the committed state (interior node positions, dx/dF predictor, tether choice),
+never from the previous trial, so τ is a function of F and the committed state alone;
+``commit()`` after a converged macro step takes the last evaluation's state,
+``rollback()`` after a cut-back forgets it.
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ class Report:
     codes: np.ndarray
     iterations: np.ndarray
     residuals: np.ndarray
+    saddle_escapes: np.ndarray  # converged states rejected as saddles, left along negative curvature
 
     @property
     def converged(self) -> np.ndarray:
@@ -122,28 +126,39 @@ class NetworkModel:
         self.inv_a2 = 1.0 / sides**2
         sizes = library.ndof[assignment]
         self.x_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        self.x = np.concatenate([library.x_reference[k] for k in assignment]) if len(assignment) else np.empty(0)
-        self.sens = np.zeros(9 * len(self.x)) if self.options.predictor else np.zeros(0)
-        self.F_last = np.tile(np.eye(3), (len(assignment), 1, 1))
-        self.has_sens = np.zeros(len(assignment), np.bool_)
-        # points that needed the fallback tether go straight to it from then on (a plain
-        # retry from a tethered state costs hundreds of steps per load step; the tether
-        # moves the stress by ~1e-6 of itself per 1e-6 of tether at finite strain)
-        self.prefer_tether = np.zeros(len(assignment), np.bool_)
-        self.commit()
+        x = np.concatenate([library.x_reference[k] for k in assignment]) if len(assignment) else np.empty(0)
+        # the committed state; ``x``, ``sens``, ... are the last evaluation's trial copy
+        self._committed = {
+            "x": x,
+            "sens": np.zeros(9 * len(x)) if self.options.predictor else np.zeros(0),
+            "F_last": np.tile(np.eye(3), (len(assignment), 1, 1)),
+            "has_sens": np.zeros(len(assignment), np.bool_),
+            # points that needed the fallback tether go straight to it from the next step
+            # on (a plain retry from a tethered state costs hundreds of steps per load
+            # step; the tether moves the stress by ~1e-6 of itself per 1e-6 of tether at
+            # finite strain); switched only at commit, so a step's residual stays a
+            # function of F
+            "prefer_tether": np.zeros(len(assignment), np.bool_),
+        }
+        for name, value in self._committed.items():
+            setattr(self, name, value.copy())
 
     @property
     def points(self) -> int:
         return len(self.network_of_point)
 
     def commit(self) -> None:
-        self._saved = (self.x.copy(), self.sens.copy(), self.F_last.copy(), self.has_sens.copy(),
-                       self.prefer_tether.copy())
+        """The last evaluation's state becomes the committed one."""
+        for name, value in self._committed.items():
+            np.copyto(value, getattr(self, name))
 
     def rollback(self) -> None:
-        x, sens, F_last, has_sens, prefer_tether = self._saved
-        self.x[:], self.sens[:], self.F_last[:], self.has_sens[:] = x, sens, F_last, has_sens
-        self.prefer_tether[:] = prefer_tether
+        """Forget the trial state (the next evaluation starts from the committed one anyway)."""
+        self._restore()
+
+    def _restore(self) -> None:
+        for name, value in self._committed.items():
+            np.copyto(getattr(self, name), value)
 
     def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True):
         """τ (points, 3, 3), σ, dτ/dF (points, 3, 3, 3, 3) or None, Report.
@@ -153,17 +168,19 @@ class NetworkModel:
         from fenicsfiber.networks import batch
 
         F = validate_deformation(F, self.points)
+        self._restore()  # from the committed state, whatever was evaluated since
         n = self.points
         tau = np.zeros((n, 3, 3))
         dtau = np.zeros((n, 81)) if tangent else np.zeros((n, 0))
-        report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n))
+        report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, np.int64))
         lib, opt = self.library, self.options
         batch.evaluate_batch(
             F, self.network_of_point, lib.node_ptr, lib.X, lib.node_dof, lib.fiber_ptr, lib.fibers, lib.L,
             lib.fiber_map, lib.dof_ptr, lib.colptr, lib.nnz_ptr, lib.rowidx, lib.rowptr, lib.rent_ptr,
             lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,
             opt.stress_rtol, opt.tether, opt.fallback_tether, opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
-            self.has_sens, opt.predictor, self.prefer_tether, tangent, tau, dtau, report.codes, report.iterations, report.residuals)
+            self.has_sens, opt.predictor, self.prefer_tether, tangent, tau, dtau, report.codes, report.iterations, report.residuals,
+            report.saddle_escapes)
         bad = ~report.converged
         tau[bad] = np.nan
         if tangent:

@@ -1,7 +1,12 @@
 """Sparse LDLᵀ (left-looking, lower CSC, diagonal first) for network Hessians, in numba.
 
 A = L̃ S L̃ᵀ with S = diag(±1) and 0 for dropped pivots: a zero pivot (a floppy mode)
-drops its column, so solves are minimum-norm along exact zero-energy directions.
+drops its column.  A solve then returns x = L̃⁻ᵀ S⁺ L̃⁻¹ b, a generalised inverse: for b
+in the range of A a solution of A x = b, the one with (L̃ᵀ x)_j = 0 at every dropped
+pivot j.  It is the minimum-norm (pseudo-inverse) solution only when the null vectors
+are coordinate directions of the elimination order; otherwise it differs from it along
+the null space (tests/test_sparse_ldl.py), which is harmless for Newton steps: moving
+along an exact zero-energy mode changes neither the energy nor the stress.
 The pattern (fill included) comes from ``symbolic.analyse``.
 """
 
@@ -80,7 +85,8 @@ def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_to
 
 @njit(cache=True)
 def solve(colptr, rowidx, vals, signs, b):
-    """b ← (L̃ S L̃ᵀ)⁺ b, dropped pivots giving zero components (minimum-norm along them).
+    """b ← L̃⁻ᵀ S⁺ L̃⁻¹ b: for b in the range of A, a solution of A x = b with (L̃ᵀ x)_j = 0
+    at the dropped pivots j (not in general the minimum-norm one; see the module docstring).
 
     Node by node, like ``factorise``: a node's three columns share their rows below the
     diagonal block, so one pass over those rows serves all three (forward: one scatter of

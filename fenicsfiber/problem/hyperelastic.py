@@ -9,34 +9,69 @@ FFCx 0.11 can miscompile one form holding two cell integrals of different degree
 the same subdomain, so the reduced integral lives on its own subdomain tag (1)
 while the fully integrated part uses the default "everywhere" domain; the tests
 check the assembled residual and Jacobian against the parts assembled apart.
+
+Convergence means the same thing whatever the units, stiffness or load: a Newton
+iterate is converged when ‖R‖ ≤ max(snes_atol, snes_rtol·S, floor), where S is the
+load scale (the larger of λ‖f_ext‖ and the reaction norm at the Dirichlet dofs) and
+the floor is the round-off of the assembled residual, ROUNDOFF·ε·‖diag K‖·h_max
+(F = I + ∇u is formed to ε, so each nodal force carries ~ε·K·h); or when the step
+is below snes_stol·‖u‖ with ‖R‖ ≤ STEP_TEST_RESIDUAL·S.  (PETSc's own test, relative
+to the first residual, means nothing here: load steps start from an extrapolated state.)
+
+Globalisation: before each Newton update the step is halved (up to DAMPING_HALVINGS
+times) while it would invert an element (det F ≤ 0 at a Gauss point or the centre);
+``diagnosis`` says where it happened.  A quadrature-point material that fails makes the
+residual NaN, and the load step is cut back.
 """
 
 from __future__ import annotations
 
+import itertools
+
+import basix
 import numpy as np
 import ufl
 from dolfinx import fem, mesh as dmesh
 from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
 from petsc4py import PETSc
 
+from fenicsfiber.errors import SceneError
+from fenicsfiber.problem.protocols import QuadraturePointMaterial, StrainEnergy, UFLStress
 from fenicsfiber.validation import require_choice
 
 #: Quadrature degree of the full 2×2×2 Gauss rule on hexahedra (basix).
 FULL_DEGREE = 2
 REDUCED_TAG = 1
 
+#: Safety factor of the residual's round-off floor over ε·‖diag K‖·h_max.
+ROUNDOFF = 1e3
+#: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
+STEP_TEST_RESIDUAL = 1e-6
+#: Halvings of a Newton step that would invert an element or fail the material.
+DAMPING_HALVINGS = 12
+#: det F below which a failure message calls the element crushed (a mesh-distortion limit).
+CRUSHED_J = 0.25
+#: Poisson ratio from which full integration locks (refused; use "reduced").
+LOCKING_NU = 0.499
+
+_problem_ids = itertools.count()
+
 
 def default_parameters() -> dict:
-    """Solver parameters; ``petsc_options`` are set under ``petsc_options_prefix``."""
+    """Solver parameters; ``petsc_options`` are set under ``petsc_options_prefix`` plus a
+    number unique to each problem, and removed from PETSc's global database once read.
+    ``snes_rtol`` is relative to the load scale, ``snes_atol`` in nN, ``snes_stol``
+    relative to ‖u‖ (see the module docstring)."""
     return {
         "volumetric_integration": "reduced",
         "petsc_options_prefix": "fenicsfiber_",
         "petsc_options": {
             "snes_type": "newtonls",
-            "snes_linesearch_type": "none",
+            "snes_linesearch_type": "basic",
             "snes_rtol": 1e-10,
-            "snes_atol": 1e-10,
-            "snes_stol": 0.0,
+            "snes_atol": 0.0,
+            "snes_stol": 1e-12,
             "snes_max_it": 25,
             "ksp_type": "preonly",
             "pc_type": "lu",
@@ -45,8 +80,18 @@ def default_parameters() -> dict:
     }
 
 
+def check_locking(volumetric_integration: str, nu: float | None, field: str = "material.nu") -> None:
+    """Full integration of a nearly incompressible material locks (measured: ν = 0.4999
+    gave 0.331 µm FA displacement against 1.609 reduced): refuse it."""
+    if volumetric_integration == "full" and nu is not None and nu >= LOCKING_NU:
+        raise SceneError(f"{field} = {nu} >= {LOCKING_NU} with solver.volumetric_integration = 'full' locks "
+                         "(volumetric stiffness at all 8 Gauss points of a P1 hexahedron); use 'reduced' "
+                         f"or {field} < {LOCKING_NU}")
+
+
 class HyperelasticProblem:
-    """One displacement field u (µm) on a hexahedral mesh with a continuum material.
+    """One displacement field u (µm) on a hexahedral mesh with a material given by one of
+    the protocols of ``fenicsfiber.problem.protocols``.
 
     ``dirichlet`` is a callable (V, load_factor_constant) -> list of DirichletBC, whose
     values may depend on the load factor through functions it updates in ``update``.
@@ -59,7 +104,7 @@ class HyperelasticProblem:
         params.update({k: v for k, v in (parameters or {}).items() if k != "petsc_options"})
         params["petsc_options"] = {**params["petsc_options"], **(parameters or {}).get("petsc_options", {})}
         self.parameters = params
-        require_choice("solver.volumetric_integration", params["volumetric_integration"], {"full", "reduced"})
+        rule = require_choice("solver.volumetric_integration", params["volumetric_integration"], {"full", "reduced"})
 
         self.domain = domain
         self.material = material
@@ -67,40 +112,45 @@ class HyperelasticProblem:
         self.u = fem.Function(self.V, name="displacement")
         self.load_factor = 0.0
         self.bcs, self._update_bcs = dirichlet(self.V)
+        self.diagnosis = None  # why the last rejected Newton step was rejected, and where
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
-        if hasattr(material, "forms"):  # stress supplied at quadrature points (networks)
-            residual, jacobian = material.forms(self.u, v, du)
-            self.residual_form, self.jacobian_form = fem.form(residual), fem.form(jacobian)
-            self.energy_full = self.energy_reduced = None
-            self._finish_setup(point_loads)
-            return
-        if hasattr(material, "first_piola"):  # a UFL stress without an energy
-            residual = ufl.inner(material.first_piola(self.F), ufl.grad(v)) * ufl.dx(
-                metadata={"quadrature_degree": FULL_DEGREE})
-            self.residual_form = fem.form(residual)
-            self.jacobian_form = fem.form(ufl.derivative(residual, self.u, du))
-            self.energy_full = self.energy_reduced = None
-            self._finish_setup(point_loads)
-            return
-        W_full, W_reduced = material.energy_parts(self.F)
         dx_full = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": FULL_DEGREE})
-        if params["volumetric_integration"] == "reduced":
-            tdim = domain.topology.dim
-            owned = np.arange(domain.topology.index_map(tdim).size_local, dtype=np.int32)
-            tags = dmesh.meshtags(domain, tdim, owned, np.full_like(owned, REDUCED_TAG))
-            dx_reduced = ufl.Measure(
-                "dx", domain=domain, subdomain_data=tags, subdomain_id=REDUCED_TAG,
-                metadata={"quadrature_degree": 1},
-            )
+        residual, jacobian, energy = 0, None, None
+        if isinstance(material, QuadraturePointMaterial):  # stress supplied at the Gauss points
+            residual, jacobian = material.forms(self.u, v, du)
+            energy = material.matrix
+        elif isinstance(material, UFLStress):
+            if rule != "full":
+                raise SceneError("solver.volumetric_integration must be 'full' for a stress without an "
+                                 "energy split (no volumetric part to integrate apart)")
+            residual = ufl.inner(material.first_piola(self.F), ufl.grad(v)) * dx_full
+        elif isinstance(material, StrainEnergy):
+            energy = material
         else:
-            dx_reduced = dx_full
-        self.energy_full, self.energy_reduced = W_full, W_reduced
-        potential = W_full * dx_full + W_reduced * dx_reduced
-        residual = ufl.derivative(potential, self.u, v)
+            raise TypeError(f"{type(material).__name__} implements none of StrainEnergy, UFLStress, "
+                            "QuadraturePointMaterial (fenicsfiber.problem.protocols)")
+        self.energy_full = self.energy_reduced = None
+        if energy is not None:
+            check_locking(rule, energy.nu)
+            W_full, W_reduced = energy.energy_parts(self.F)
+            if rule == "reduced":
+                tdim = domain.topology.dim
+                owned = np.arange(domain.topology.index_map(tdim).size_local, dtype=np.int32)
+                tags = dmesh.meshtags(domain, tdim, owned, np.full_like(owned, REDUCED_TAG))
+                dx_reduced = ufl.Measure("dx", domain=domain, subdomain_data=tags, subdomain_id=REDUCED_TAG,
+                                         metadata={"quadrature_degree": 1})
+            else:
+                dx_reduced = dx_full
+            self.energy_full, self.energy_reduced = W_full, W_reduced
+            continuum = ufl.derivative(W_full * dx_full + W_reduced * dx_reduced, self.u, v)
+            residual = residual + continuum
+            if jacobian is not None:
+                jacobian = jacobian + ufl.derivative(continuum, self.u, du)
         self.residual_form = fem.form(residual)
-        self.jacobian_form = fem.form(ufl.derivative(residual, self.u, du))
+        # quadrature-point stresses are not UFL functions of u: their Jacobian comes with them
+        self.jacobian_form = fem.form(jacobian if jacobian is not None else ufl.derivative(residual, self.u, du))
         self._finish_setup(point_loads)
 
     def _finish_setup(self, point_loads):
@@ -109,6 +159,22 @@ class HyperelasticProblem:
             f.set(0.0)
         for dofs, values in (point_loads(self.V) if point_loads else []):
             self._f_ext.array[dofs] += values
+        self._f_ext_norm = self._f_ext.norm()
+        owned = self.V.dofmap.index_map.size_local * self.V.dofmap.index_map_bs
+        bc_dofs = [bc.dof_indices()[0] for bc in self.bcs]
+        bc_dofs = np.unique(np.concatenate(bc_dofs)) if bc_dofs else np.zeros(0, np.int32)
+        self._bc_dofs = bc_dofs[bc_dofs < owned]
+        self._load_scale = 0.0
+        self._roundoff = 0.0
+        cells = self.domain.topology.index_map(3).size_local
+        self._h_max = self.domain.comm.allreduce(
+            float(self.domain.h(3, np.arange(cells, dtype=np.int32)).max()) if cells else 0.0, op=MPI.MAX)
+        # det F at the Gauss points and the centre (the reduced rule's point)
+        gauss, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+        self._trial = fem.Function(self.V)
+        self._det = fem.Expression(ufl.det(ufl.Identity(3) + ufl.grad(self._trial)),
+                                   np.vstack([gauss, [[0.5, 0.5, 0.5]]]))
+        self._cells = np.arange(cells, dtype=np.int32)
         self._b = fem_petsc.create_vector(self.V)
         self._x = fem_petsc.create_vector(self.V)
         self._A = fem_petsc.create_matrix(self.jacobian_form)
@@ -116,7 +182,8 @@ class HyperelasticProblem:
 
     # --- SNES --------------------------------------------------------------
     def _create_snes(self):
-        prefix = self.parameters["petsc_options_prefix"]
+        # a prefix of its own, removed once read: options never leak into the next problem
+        prefix = f"{self.parameters['petsc_options_prefix']}{next(_problem_ids)}_"
         opts = PETSc.Options()
         for key, value in self.parameters["petsc_options"].items():
             opts[f"{prefix}{key}"] = value
@@ -124,7 +191,13 @@ class HyperelasticProblem:
         snes.setOptionsPrefix(prefix)
         snes.setFunction(self._assemble_residual, self._b)
         snes.setJacobian(self._assemble_jacobian, self._A)
-        snes.setFromOptions()
+        try:
+            snes.setFromOptions()
+        finally:
+            for key in self.parameters["petsc_options"]:
+                opts.delValue(f"{prefix}{key}")
+        snes.setConvergenceTest(self._converged)
+        snes.setLineSearchPreCheck(self._damp_step)
         return snes
 
     def _set_state(self, x):
@@ -136,12 +209,14 @@ class HyperelasticProblem:
         self._set_state(x)
         with b.localForm() as b_local:
             b_local.set(0.0)
-        if hasattr(self.material, "update") and not self.material.update():
+        if isinstance(self.material, QuadraturePointMaterial) and not self.material.update():
             b.set(np.nan)  # a network failed: SNES stops with DIVERGED_FUNCTION_NANORINF, the step is cut
             return
         fem_petsc.assemble_vector(b, self.residual_form)
         fem_petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], alpha=-1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        reaction = self.domain.comm.allreduce(float(np.sum(b.array_r[self._bc_dofs] ** 2)), op=MPI.SUM)
+        self._load_scale = max(abs(self.load_factor) * self._f_ext_norm, np.sqrt(reaction))
         b.axpy(-self.load_factor, self._f_ext)
         fem_petsc.set_bc(b, self.bcs, x, -1.0)
 
@@ -149,6 +224,83 @@ class HyperelasticProblem:
         A.zeroEntries()
         fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
         A.assemble()
+        diagonal = A.getDiagonal()
+        self._roundoff = ROUNDOFF * np.finfo(float).eps * diagonal.norm() * self._h_max
+        diagonal.destroy()
+
+    @property
+    def max_iterations(self) -> int:
+        return self._snes.getTolerances()[3]
+
+    def tolerance(self) -> float:
+        """The residual norm (nN) below which the current Newton solve counts as converged."""
+        rtol, atol, _, _ = self._snes.getTolerances()
+        return max(atol, rtol * self._load_scale, self._roundoff)
+
+    def _converged(self, snes, it, norms):
+        xnorm, ynorm, fnorm = norms
+        reason = PETSc.SNES.ConvergedReason
+        if not np.isfinite(fnorm):
+            return reason.DIVERGED_FNORM_NAN
+        _, _, stol, max_it = snes.getTolerances()
+        if fnorm <= self.tolerance():
+            return reason.CONVERGED_FNORM_ABS
+        if it > 0 and ynorm <= stol * xnorm and fnorm <= STEP_TEST_RESIDUAL * self._load_scale:
+            return reason.CONVERGED_SNORM_RELATIVE
+        if it >= max_it:
+            return reason.DIVERGED_MAX_IT
+        return reason.ITERATING
+
+    def _damp_step(self, x, y):
+        """Halve the Newton step y (the update is x − y) while the new iterate would
+        invert an element or make the quadrature-point material fail."""
+        for _ in range(DAMPING_HALVINGS):
+            x.copy(self._trial.x.petsc_vec)
+            self._trial.x.petsc_vec.axpy(-1.0, y)
+            self._trial.x.scatter_forward()
+            why = self._inadmissible()
+            if why is None:
+                return
+            self.diagnosis = why
+            y.scale(0.5)
+
+    def _worst_volume_change(self):
+        """(min det F over the Gauss points and centres, centre of its cell in µm) of the
+        state in ``self._trial`` (collective)."""
+        det = self._det.eval(self.domain, self._cells).reshape(len(self._cells), -1)
+        local = (float(det.min()), self.domain.comm.rank) if det.size else (np.inf, self.domain.comm.rank)
+        worst, rank = self.domain.comm.allreduce(local, op=MPI.MIN)
+        where = None
+        if self.domain.comm.rank == rank:
+            cell = int(np.argmin(det.min(axis=1)))
+            where = dmesh.compute_midpoints(self.domain, 3, np.array([cell], np.int32))[0]
+        return worst, self.domain.comm.bcast(where, root=rank)
+
+    def _inadmissible(self) -> str | None:
+        """Why the state in ``self._trial`` cannot be used (collective), or None.
+
+        Only element inversion is tested here: a trial evaluation of quadrature-point
+        networks costs as much as a residual, and a failing one far more (every retry of
+        every failed network); a network failure makes the residual NaN instead, and the
+        load step is cut back."""
+        worst, where = self._worst_volume_change()
+        if worst <= 0.0:
+            return (f"the Newton step inverts elements (min det F = {worst:.3g} in the cell centred at "
+                    f"({where[0]:.3g}, {where[1]:.3g}, {where[2]:.3g}) µm)")
+        return None
+
+    def describe_state(self) -> str:
+        """The current state's most compressed element (collective): where a load path
+        that cannot go on usually ends, with point loads crushing the elements they act on."""
+        self.u.x.petsc_vec.copy(self._trial.x.petsc_vec)
+        self._trial.x.scatter_forward()
+        worst, where = self._worst_volume_change()
+        text = (f"min det F = {worst:.3g} in the cell centred at ({where[0]:.3g}, {where[1]:.3g}, "
+                f"{where[2]:.3g}) µm")
+        if worst < CRUSHED_J:
+            text += (f": elements crushed below {CRUSHED_J:g} of their volume, near the limit of this mesh "
+                     "under concentrated (nodal) loads rather than of the solver's tolerances")
+        return text
 
     # --- public ------------------------------------------------------------
     def set_load(self, load_factor: float) -> None:
@@ -158,11 +310,11 @@ class HyperelasticProblem:
 
     def commit(self) -> None:
         """Accept the current state (microscale states of a quadrature-point material)."""
-        if hasattr(self.material, "commit"):
+        if isinstance(self.material, QuadraturePointMaterial):
             self.material.commit()
 
     def rollback(self) -> None:
-        if hasattr(self.material, "rollback"):
+        if isinstance(self.material, QuadraturePointMaterial):
             self.material.rollback()
 
     def solve(self) -> tuple[bool, int, float]:
@@ -171,6 +323,7 @@ class HyperelasticProblem:
         A diverged or non-finite solve returns converged = False; the caller restores state.
         """
         self.u.x.petsc_vec.copy(self._x)
+        self.diagnosis = None
         self._snes.solve(None, self._x)
         reason = self._snes.getConvergedReason()
         norm = self._snes.getFunctionNorm()
@@ -182,7 +335,7 @@ class HyperelasticProblem:
 
     def internal_force(self) -> PETSc.Vec:
         """Assembled internal nodal force ∫ P : ∇v dx at the current u (nN), no BCs applied."""
-        if hasattr(self.material, "update") and not self.material.update():
+        if isinstance(self.material, QuadraturePointMaterial) and not self.material.update():
             raise RuntimeError("the quadrature-point material failed at the current state")
         b = fem_petsc.create_vector(self.V)
         with b.localForm() as b_local:

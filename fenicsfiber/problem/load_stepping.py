@@ -7,6 +7,13 @@ import dataclasses
 import numpy as np
 
 from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.problem.protocols import LoadSteppedProblem
+
+#: A step that needed more than this fraction of the Newton iteration limit halves the
+#: next increment (so the next one starts closer); one that needed fewer than
+#: EASY_ITERATIONS lets it grow back, up to the nominal 1/steps.
+HARD_FRACTION = 0.5
+EASY_ITERATIONS = 5
 
 
 @dataclasses.dataclass
@@ -17,7 +24,7 @@ class LoadStepResult:
     cutbacks: int
 
 
-def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
+def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int = 8, on_step=None,
                     extrapolate: bool = True) -> list[LoadStepResult]:
     """Ramp the load factor 0 → 1 in ``steps`` equal increments.
 
@@ -28,8 +35,9 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
     re-solves every quadrature-point network).
     A failed Newton solve restores the last converged displacement, halves the
     increment and retries, up to ``max_cutbacks`` halvings in a row and never below
-    nominal/2^max_cutbacks; after a success the increment grows back towards the
-    nominal one.  (Without that floor, a load that fails from every start would be
+    nominal/2^max_cutbacks; after an easy success (fewer than EASY_ITERATIONS Newton
+    iterations) the increment doubles back towards the nominal one, after a hard one
+    (over HARD_FRACTION of the iteration limit) it is halved.  (Without that floor, a load that fails from every start would be
     approached forever in ever smaller successful steps.)  If it still fails, raises
     ConvergenceError with the last converged state left in ``problem.u``.
     ``on_step(result)`` is called after each converged step.
@@ -48,31 +56,35 @@ def solve_load_path(problem, steps: int, max_cutbacks: int = 8, on_step=None,
         converged, iterations, residual = problem.solve()
         if not converged:
             problem.u.x.array[:] = saved
-            if hasattr(problem, "rollback"):
-                problem.rollback()
+            problem.rollback()
             problem.set_load(load)
             cuts += 1
             if cuts > max_cutbacks or 0.5 * increment < smallest * (1.0 - 1e-9):
                 why = (f"residual {residual:.3e} after {iterations} iterations" if np.isfinite(residual) else
                        f"the residual was not finite after {iterations} iterations: a quadrature-point "
                        f"material failed or F left det F > 0")
+                if problem.diagnosis:
+                    why += f"; {problem.diagnosis}"
                 raise ConvergenceError(
                     f"Newton did not converge at load factor {trial:.6g} ({why}) "
-                    f"even after {cuts - 1} cut-backs in a row "
-                    f"(increment {increment:.3g}; at most {max_cutbacks} halvings of 1/{steps}); "
-                    f"last converged load factor {load:.6g}",
+                    f"after {cuts - 1} cut-back(s) in a row (increment {increment:.3g}; the smallest allowed "
+                    f"is 1/{steps}/2^{max_cutbacks} = {smallest:.3g}); "
+                    f"last converged load factor {load:.6g}; there {problem.describe_state()}",
                     last_converged_load=load,
                 )
             increment *= 0.5
             continue
         previous, previous_increment = saved, trial - load
         load, saved = trial, problem.u.x.array.copy()
-        if hasattr(problem, "commit"):
-            problem.commit()
+        problem.commit()
         result = LoadStepResult(load, iterations, residual, cuts)
         history.append(result)
         if on_step is not None:
             on_step(result)
         cuts = 0
-        increment = min(nominal, 2.0 * increment)
+        if iterations < EASY_ITERATIONS:
+            increment = min(nominal, 2.0 * increment)
+        elif iterations > HARD_FRACTION * problem.max_iterations:
+            # never below half-way to the floor, so that cut-backs keep room to work
+            increment = max(0.5 * increment, nominal * 0.5 ** (max_cutbacks // 2))
     return history

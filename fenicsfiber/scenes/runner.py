@@ -107,9 +107,12 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     try:
         history = solve_load_path(problem, scene.loading.steps, scene.loading.max_cutbacks, on_step)
     except ConvergenceError as err:
+        force = scene.loading.total_force
+        err = ConvergenceError(f"{err} (cell force reached: {err.last_converged_load * force:.4g} of {force:.4g} nN)",
+                               err.last_converged_load)
         _rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
                                                        "last_converged_load": err.last_converged_load})
-        raise
+        raise err from None
     finally:
         bar.close()
         if writer is not None:

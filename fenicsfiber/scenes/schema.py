@@ -15,7 +15,7 @@ from pathlib import Path
 from fenicsfiber.errors import SceneError
 from fenicsfiber.materials.continuum import continuum_material
 from fenicsfiber.mesh.gel import GelGeometry
-from fenicsfiber.problem.hyperelastic import default_parameters
+from fenicsfiber.problem.hyperelastic import check_locking
 from fenicsfiber.scenes.fiber_model import parse_fiber_sections
 from fenicsfiber.validation import (
     require_choice,
@@ -139,14 +139,20 @@ def _build(section: str, cls, values: dict):
         raise SceneError(f"{section}: {err}") from None
 
 
-def _solver(values: dict) -> dict:
-    defaults = default_parameters()
+#: The volumetric rule of each model when the scene names none: the continuum as Abaqus
+#: C3D8 selectively reduced; the fiber models' neo-Hookean matrix at all 2×2×2 points,
+#: where the networks sit (as in the paper's FE² elements).
+DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "delaunay": "full"}
+
+
+def _solver(values: dict, model: str, material) -> dict:
     allowed = {"volumetric_integration", "petsc_options"}
     unknown = set(values) - allowed
     if unknown:
         raise SceneError(f"solver: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    solver = {"volumetric_integration": values.get("volumetric_integration", defaults["volumetric_integration"])}
+    solver = {"volumetric_integration": values.get("volumetric_integration", DEFAULT_VOLUMETRIC_INTEGRATION[model])}
     require_choice("solver.volumetric_integration", solver["volumetric_integration"], {"full", "reduced"})
+    check_locking(solver["volumetric_integration"], material.nu)
     options = values.get("petsc_options", {})
     if not isinstance(options, dict):
         raise SceneError("solver.petsc_options must be a table of PETSc option names to values")
@@ -207,7 +213,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
 
     return Scene(
         name=raw["name"], model=model, geometry=geometry, material=material, loading=loading,
-        solver=_solver(_table(raw, "solver", required=False)), outputs=outputs, sweep_thickness=sweep,
+        solver=_solver(_table(raw, "solver", required=False), model, material), outputs=outputs, sweep_thickness=sweep,
         fibers=fibers, network=network,
     )
 

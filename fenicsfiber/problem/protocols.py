@@ -1,0 +1,107 @@
+"""What a material must provide to HyperelasticProblem (stress kPa, lengths µm).
+
+Three kinds, told apart by the protocol they implement, never by probing:
+
+- ``StrainEnergy``: a UFL energy split into a fully integrated part and a volumetric
+  part, which ``volumetric_integration = "reduced"`` integrates at one point per cell.
+- ``UFLStress``: a UFL first Piola–Kirchhoff stress without an energy (integrated
+  with the full rule only; used by the tests' twins of the network stress).
+- ``QuadraturePointMaterial``: stresses supplied at the Gauss points by a microscale
+  model (``fenicsfiber.coupling.NetworkStress``), optionally plus a continuum
+  ``matrix`` energy that the problem integrates with the scene's volumetric rule.
+
+Plugging in another microscale model means implementing ``MicroscaleModel`` (plain
+numpy, no DOLFINx) and wrapping it like ``NetworkStress`` wraps ``NetworkModel``.
+Its contract — deterministic micro states — is what makes the macro residual a
+function of the displacement alone, so Newton converges and the result does not
+depend on the iterate sequence, the load-step history within a step, or the rank count:
+
+1. ``evaluate(F)`` depends on F and the *committed* state only: every call starts
+   from the state of the last ``commit()``, never from the previous trial.
+2. ``commit()`` makes the state of the last ``evaluate`` the committed one; any
+   switch of internal strategy (for networks: the fallback tether) happens here.
+3. ``rollback()`` forgets the trial state (the committed one is untouched).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class StrainEnergy(Protocol):
+    #: small-strain Poisson ratio (full integration is refused from 0.499 on: it locks)
+    nu: float
+
+    def energy_parts(self, F) -> tuple[Any, Any]:
+        """(fully integrated energy, volumetric energy) in kPa as UFL expressions of F."""
+
+
+@runtime_checkable
+class UFLStress(Protocol):
+    def first_piola(self, F) -> Any:
+        """First Piola–Kirchhoff stress (kPa) as a UFL expression of F."""
+
+
+@runtime_checkable
+class MicroscaleModel(Protocol):
+    """A microscale model at ``points`` quadrature points (plain numpy, kPa)."""
+
+    @property
+    def points(self) -> int: ...
+
+    def evaluate(self, F: np.ndarray, tangent: bool = False, raise_on_failure: bool = True):
+        """F (points, 3, 3) → (τ = Jσ, σ, dτ/dF (points, 3, 3, 3, 3) or None, report),
+        from the committed state only.  Points that failed get NaN stress and are
+        listed in ``report.failures``."""
+
+    def commit(self) -> None: ...
+
+    def rollback(self) -> None: ...
+
+
+@runtime_checkable
+class QuadraturePointMaterial(Protocol):
+    """Stress at the Gauss points of the owned cells, for HyperelasticProblem."""
+
+    #: continuum energy added at the macro scale (the fiber model's neo-Hookean matrix), or None
+    matrix: StrainEnergy | None
+
+    def forms(self, u, v, du) -> tuple[Any, Any]:
+        """UFL residual ∫ P : ∇v dx and its Jacobian, reading quadrature functions."""
+
+    def update(self) -> bool:
+        """Evaluate at the current u; False, on every rank, when any point failed or
+        F is inadmissible (det F ≤ 0).  Repeated calls at an unchanged u are free."""
+
+    def cauchy_gauss(self) -> np.ndarray:
+        """Cauchy stress (kPa) of the microscale part at the Gauss points, (cells·8, 3, 3)."""
+
+    def commit(self) -> None: ...
+
+    def rollback(self) -> None: ...
+
+    def solver_summary(self) -> dict:
+        """Counts and timings over the committed steps (collective)."""
+
+
+class LoadSteppedProblem(Protocol):
+    """What ``solve_load_path`` drives (HyperelasticProblem, or a stand-in in the tests)."""
+
+    u: Any  # displacement function: ``u.x.array`` is read and restored
+    diagnosis: str | None  # why the last solve's steps were rejected, or None
+    max_iterations: int  # Newton iteration limit of one solve
+
+    def set_load(self, load_factor: float) -> None: ...
+
+    def solve(self) -> tuple[bool, int, float]:
+        """(converged, Newton iterations, final residual norm) at the current load."""
+
+    def commit(self) -> None: ...
+
+    def rollback(self) -> None: ...
+
+    def describe_state(self) -> str:
+        """One line on the current state for a failure message (its most distorted element)."""

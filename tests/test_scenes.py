@@ -149,3 +149,25 @@ print(sorted(m for m in ("pyvista", "vtk", "matplotlib", "fenicsfiber.networks")
     assert done.stdout.strip().splitlines()[-1] == "[]"
     metrics = json.loads((tmp_path / "continuum_h10" / "metrics.json").read_text())
     assert "fa_principal_stress_nodal_mean_Pa" not in metrics and not (tmp_path / "continuum_h10" / "fields.xdmf").exists()
+
+
+def test_fingerprint_normalises_numbers_and_includes_the_code_version(monkeypatch):
+    from fenicsfiber import provenance
+
+    assert load_scene(SWEEP, {"material.C20": 0}).fingerprint == load_scene(SWEEP, {"material.C20": 0.0}).fingerprint
+    assert load_scene(SWEEP, {"loading.steps": 5}).fingerprint != load_scene(SWEEP).fingerprint
+    before = load_scene(SWEEP).fingerprint
+    monkeypatch.setattr(provenance, "code_version", lambda: {"package": "0.1.0", "sources": "edited"})
+    assert load_scene(SWEEP).fingerprint != before  # an edit of the code makes saved runs stale
+
+
+def test_metrics_record_what_produced_them(shared_tmp):
+    scene = load_scene(SWEEP, {**FAST, "output.directory": str(shared_tmp), "output.xdmf": False,
+                               "output.pictures": False, "output.stress": False})
+    run_traction(scene, MPI.COMM_WORLD, progress=False)
+    if MPI.COMM_WORLD.rank == 0:
+        for name in ("metrics.json", "status.json"):
+            saved = json.loads((shared_tmp / "continuum_h10" / name).read_text())
+            assert saved["scene_fingerprint"] == scene.fingerprint and saved["ranks"] == MPI.COMM_WORLD.size
+            assert saved["scene_resolved"]["material"]["C10"] == 0.13 and saved["scene_resolved"]["loading"]["steps"] == 3
+            assert len(saved["code_version"]["sources"]) == 16 and saved["command_line"]

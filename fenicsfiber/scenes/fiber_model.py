@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 
 from fenicsfiber.errors import SceneError
+from fenicsfiber.provenance import source_digest
 from fenicsfiber.validation import require_int
 
 FIBER_MODELS = {"growth", "delaunay"}
@@ -88,8 +89,11 @@ def cached_library(kind: str, spec: NetworkSpec, comm):
     from fenicsfiber.networks.model import CompiledLibrary
     from fenicsfiber.networks.network import load_library
 
-    key = json.dumps({"type": kind, "count": spec.count, "seed": spec.seed, "generator": spec.generator},
-                     sort_keys=True)
+    # the generators' own code is part of the key: an edited generator makes new networks
+    generator_code = source_digest(Path(__file__).resolve().parents[1] / "networks" / name
+                                   for name in ("generators.py", "library.py", "network.py"))
+    key = json.dumps({"type": kind, "count": spec.count, "seed": spec.seed, "generator": spec.generator,
+                      "code": generator_code}, sort_keys=True)
     path = cache_dir() / "networks" / f"{kind}-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
     if comm.rank == 0 and not path.exists():
         generate_library(kind, spec.count, spec.seed, path, **spec.generator)

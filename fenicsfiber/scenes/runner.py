@@ -14,6 +14,7 @@ import numpy as np
 from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.provenance import run_record
 from fenicsfiber.io.tables import write_csv, write_json
 from fenicsfiber.problem.hyperelastic import HyperelasticProblem
 from fenicsfiber.problem.load_stepping import solve_load_path
@@ -111,7 +112,9 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         err = ConvergenceError(f"{err} (cell force reached: {err.last_converged_load * force:.4g} of {force:.4g} nN)",
                                err.last_converged_load)
         _rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
-                                                       "last_converged_load": err.last_converged_load})
+                                                       "last_converged_load": err.last_converged_load,
+                                                       "scene_fingerprint": scene.fingerprint,
+                                                       **run_record(scene.physics(), comm.size)})
         raise err from None
     finally:
         bar.close()
@@ -138,13 +141,14 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         if comm.rank == 0:
             profile_picture({scene.model: (profile[:, 0], profile[:, 1])}, (g.fa_start, g.fa_end),
                             out / "top_surface_displacement.png", f"top surface, h = {g.thickness:g} µm")
+    record = run_record(scene.physics(), comm.size)
     if comm.rank == 0:
         if outputs.metrics:
-            write_json(out / "metrics.json", metrics)
+            write_json(out / "metrics.json", {**metrics, **record})
             write_csv(out / "metrics.csv", [metrics])
             write_csv(out / "top_surface_profile.csv",
                       [{"x_um": x, "u_magnitude_um": u} for x, u in profile])
-        write_json(out / "status.json", {"converged": True})
+        write_json(out / "status.json", {"converged": True, "scene_fingerprint": scene.fingerprint, **record})
     metrics["top_surface_profile"] = None if profile is None else profile.tolist()
     problem.destroy()
     return metrics

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import tomllib
 from pathlib import Path
 
+from fenicsfiber import provenance
 from fenicsfiber.errors import SceneError
 from fenicsfiber.materials.continuum import continuum_material
 from fenicsfiber.mesh.gel import GelGeometry
@@ -106,12 +106,19 @@ class Scene:
     def output_dir(self) -> Path:
         return Path(self.outputs.directory)
 
+    def physics(self) -> dict:
+        """Everything that decides a run's results (not its outputs), resolved (defaults
+        spelled out) and normalised (1 and 1.0 alike), with the material's type."""
+        physics = provenance.normalised(dataclasses.replace(self, outputs=None, sweep_thickness=()))
+        physics.pop("outputs"), physics.pop("sweep_thickness")
+        physics["material_type"] = type(self.material).__name__
+        return physics
+
     @property
     def fingerprint(self) -> str:
-        """A hash of everything that decides a run's results (not its outputs): a saved
+        """A hash of the resolved physics and the code version (package sources): a saved
         run is reused by ``fenicsfiber compare`` only when this matches."""
-        physics = dataclasses.replace(self, outputs=None, sweep_thickness=())
-        return hashlib.sha256(repr(physics).encode()).hexdigest()[:16]
+        return provenance.fingerprint(self.physics())
 
 
 def _table(raw: dict, key: str, required: bool = True) -> dict:

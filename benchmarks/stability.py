@@ -148,9 +148,11 @@ def picture(records, path):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=sorted(DEMOS), action="append")
+    parser.add_argument("--case", action="append", help="run only cases whose name contains this text")
     parser.add_argument("--output", default=str(REPO / "benchmarks" / "stability.json"))
     args = parser.parse_args()
-    cases = [c for c in continuum_cases() + fiber_cases() if not args.only or c[0] in args.only]
+    cases = [c for c in continuum_cases() + fiber_cases() if (not args.only or c[0] in args.only)
+             and (not args.case or any(text in c[1] for text in args.case))]
     directory = str(REPO / "results" / "stability")
     records = []
     for model, name, overrides in cases:
@@ -158,6 +160,8 @@ def main():
         r = records[-1]
         if MPI.COMM_WORLD.rank == 0:
             print(f"{model:9s} {name:30s} {r['status']:9s} {r['wall_s']:7.1f} s", flush=True)
+            # written after every case: a long run stopped half-way keeps what it measured
+            Path(args.output).with_suffix(".partial.json").write_text(json.dumps(records, indent=1, default=str))
     if MPI.COMM_WORLD.rank != 0:
         return
     rows = [[r["model"], r["case"], r["status"], r.get("load_reached", "-"), r.get("u_fa", "-"), r.get("steps", "-"),

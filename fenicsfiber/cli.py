@@ -95,12 +95,32 @@ def main(argv=None) -> int:
                 raise SceneError("sweep needs --thickness or a [sweep] thickness list in the scene")
             run_sweep(scene, [float(h) for h in thicknesses], progress=not args.quiet)
     except SceneError as err:
-        print(f"fenicsfiber: invalid scene: {err}", file=sys.stderr)
-        return 2
+        return _fail(f"invalid scene: {err}", 2)
     except ConvergenceError as err:
-        print(f"fenicsfiber: {err}", file=sys.stderr)
-        return 3
+        return _fail(str(err), 3)
+    except KeyboardInterrupt:
+        return _fail("interrupted", 130)
+    except OSError as err:  # an output folder that cannot be written, a scene that cannot be read
+        return _fail(f"{err.strerror or err}: {err.filename or ''}", 2)
+    except Exception as err:  # noqa: BLE001 - any other error must still end every rank
+        import traceback
+
+        traceback.print_exc()
+        return _fail(f"internal error: {type(err).__name__}: {err}", 1)
     return 0
+
+
+def _fail(message: str, code: int) -> int:
+    """Print the message and end: under MPI every rank at once (an error on one rank
+    would leave the others waiting in a collective call for ever)."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    print(f"fenicsfiber: {message}" + (f" (rank {comm.rank})" if comm.size > 1 else ""), file=sys.stderr, flush=True)
+    if comm.size > 1:
+        sys.stdout.flush()
+        comm.Abort(code)
+    return code
 
 
 def _networks(args) -> int:

@@ -138,11 +138,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
                 if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
                                             EfAf, B, step, x_try):
-                    for i in range(ndof):
-                        x_try[i] = x_int[i] + step[i]
-                    positions(F, X, node_dof, x_try, trial)
-                    x_int[:] = x_try
-                    pos[:] = trial
+                    _take_step(F, X, node_dof, x_int, step, x_try, pos, trial)
                     it += 1
                     t = 1.0
                     reusable = False
@@ -231,11 +227,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         if not _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
                                         EfAf, B, step, x_try):
             break  # no lower energy along it within the step: a saddle as flat as round-off
-        for i in range(ndof):
-            x_try[i] = x_int[i] + step[i]
-        positions(F, X, node_dof, x_try, trial)
-        x_int[:] = x_try
-        pos[:] = trial
+        _take_step(F, X, node_dof, x_int, step, x_try, pos, trial)
         it += 1
         escapes += 1
         t = 1.0
@@ -249,6 +241,16 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                         tau, dtau, sens, code == CONVERGED and factored and want_tangent,
                         code == CONVERGED and factored and want_sensitivity)
     return code, it, res, escapes
+
+
+@njit(cache=True)
+def _take_step(F, X, node_dof, x_int, step, x_try, pos, trial):
+    """x_int += step, with the node positions ``pos`` to match (``x_try``, ``trial``: scratch)."""
+    for i in range(len(x_int)):
+        x_try[i] = x_int[i] + step[i]
+    positions(F, X, node_dof, x_try, trial)
+    x_int[:] = x_try
+    pos[:] = trial
 
 
 @njit(cache=True)

@@ -193,6 +193,10 @@ class HyperelasticProblem:
         snes.setJacobian(self._assemble_jacobian, self._A)
         try:
             snes.setFromOptions()
+        except PETSc.Error as err:
+            snes.destroy()
+            raise SceneError(f"solver.petsc_options: PETSc rejected {self.parameters['petsc_options']} "
+                             f"(error code {err.ierr}; PETSc's own message is above)") from None
         finally:
             for key in self.parameters["petsc_options"]:
                 opts.delValue(f"{prefix}{key}")

@@ -232,6 +232,10 @@ def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise SceneError(f"scene file {path} does not exist") from None
+    except IsADirectoryError:
+        raise SceneError(f"scene file {path} is a directory, not a TOML file") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"scene file {path} is not UTF-8 text (a TOML scene is)") from None
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"{path}: not valid TOML: {err}") from None
     return parse_scene(raw, overrides)

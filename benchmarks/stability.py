@@ -2,7 +2,7 @@
 
 Each case runs the traction scene with a few overrides and records: converged or the
 failure message and the load factor reached, load steps, Newton iterations, cut-backs
-(load steps beyond the nominal count), networks regularised / saddle escapes, wall time,
+(load steps beyond the nominal count: cut-backs and adaptive halvings), networks regularised / saddle escapes, wall time,
 and an independent check where one exists:
 
 - exact scaling: every modulus and the force ×k is the same problem in other units
@@ -89,7 +89,7 @@ def run_case(model, name, overrides, directory):
         nominal = scene.loading.steps
         record.update(status="converged", load_reached=1.0, u_fa=metrics["fa_displacement_mean_um"],
                       sigma1_fa_Pa=metrics.get("fa_principal_stress_gauss_mean_Pa"),
-                      steps=metrics["load_steps"], cutbacks=max(0, metrics["load_steps"] - nominal),
+                      steps=metrics["load_steps"], extra_steps=max(0, metrics["load_steps"] - nominal),
                       newton=metrics["newton_iterations"], force=scene.loading.total_force,
                       regularised=metrics.get("networks_regularised_max_fraction"),
                       saddle_escapes=metrics.get("network_saddle_escapes"))
@@ -165,9 +165,9 @@ def main():
     if MPI.COMM_WORLD.rank != 0:
         return
     rows = [[r["model"], r["case"], r["status"], r.get("load_reached", "-"), r.get("u_fa", "-"), r.get("steps", "-"),
-             r.get("cutbacks", "-"), r.get("newton", "-"), r.get("regularised", "-"), r.get("saddle_escapes", "-"),
+             r.get("extra_steps", "-"), r.get("newton", "-"), r.get("regularised", "-"), r.get("saddle_escapes", "-"),
              r["wall_s"]] for r in records]
-    print(format_table(["model", "case", "status", "load", "u_FA um", "steps", "cut-backs", "Newton",
+    print(format_table(["model", "case", "status", "load", "u_FA um", "steps", "extra steps", "Newton",
                         "regularised", "saddle esc.", "wall s"], rows))
     verdicts = checks(records)
     print(format_table(["cases", "check", "value", "passed"], [list(v) for v in verdicts]))

@@ -307,3 +307,15 @@ def test_full_integration_of_a_nearly_incompressible_material_is_refused():
     with pytest.raises(SceneError, match=r"material.nu = 0.4999 >= 0.499 .*locks"):
         HyperelasticProblem(gel.mesh, Yeoh(nu=0.4999), dirichlet, loads, {"volumetric_integration": "full"})
     HyperelasticProblem(gel.mesh, Yeoh(nu=0.4999), dirichlet, loads).destroy()  # reduced: fine
+
+
+def test_an_overflowing_reaction_never_makes_the_tolerance_infinite():
+    """A wild iterate can overflow the reaction norm (the load scale) while the residual
+    norm, whose Dirichlet rows hold x − g, stays finite: that must diverge, not converge."""
+    gel = small_gel()
+    dirichlet, loads = gel_traction(gel, 6.0)
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
+    problem._load_scale = np.inf
+    reason = problem._converged(problem._snes, 1, (1.0, 1.0, 1e-3))
+    assert reason == PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_NANORINF
+    problem.destroy()

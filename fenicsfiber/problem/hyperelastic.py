@@ -219,7 +219,8 @@ class HyperelasticProblem:
         fem_petsc.assemble_vector(b, self.residual_form)
         fem_petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], alpha=-1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        reaction = self.domain.comm.allreduce(float(np.sum(b.array_r[self._bc_dofs] ** 2)), op=MPI.SUM)
+        with np.errstate(over="ignore", invalid="ignore"):  # a wild iterate: caught in _converged
+            reaction = self.domain.comm.allreduce(float(np.sum(b.array_r[self._bc_dofs] ** 2)), op=MPI.SUM)
         self._load_scale = max(abs(self.load_factor) * self._f_ext_norm, np.sqrt(reaction))
         b.axpy(-self.load_factor, self._f_ext)
         fem_petsc.set_bc(b, self.bcs, x, -1.0)
@@ -244,8 +245,8 @@ class HyperelasticProblem:
     def _converged(self, snes, it, norms):
         xnorm, ynorm, fnorm = norms
         reason = PETSc.SNES.ConvergedReason
-        if not np.isfinite(fnorm):
-            return reason.DIVERGED_FNORM_NAN
+        if not (np.isfinite(fnorm) and np.isfinite(self._load_scale)):  # never a tolerance of inf
+            return reason.DIVERGED_FUNCTION_NANORINF
         _, _, stol, max_it = snes.getTolerances()
         if fnorm <= self.tolerance():
             return reason.CONVERGED_FNORM_ABS

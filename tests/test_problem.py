@@ -99,12 +99,18 @@ def test_patch_test_reproduces_homogeneous_deformation(integration):
     problem.destroy()
 
 
-def test_newton_converges_quadratically_on_traction_problem():
+def monitored_traction_problem(force):
+    """The small gel under ``force`` nN, with every Newton residual norm recorded."""
     gel = small_gel()
-    dirichlet, loads = gel_traction(gel, 6.0)
+    dirichlet, loads = gel_traction(gel, force)
     problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
     residuals = []
     problem._snes.setMonitor(lambda snes, it, norm: residuals.append(norm))
+    return problem, residuals
+
+
+def test_newton_converges_quadratically_on_traction_problem():
+    problem, residuals = monitored_traction_problem(6.0)
     problem.set_load(0.5)
     converged, iterations, _ = problem.solve()
     assert converged and iterations <= 6
@@ -266,11 +272,7 @@ def test_large_force_is_path_independent():
 def test_newton_step_that_inverts_elements_is_damped():
     """A full Newton step from rest under 30× the force would invert elements at the focal
     adhesion: the step is halved instead, and ``diagnosis`` says where."""
-    gel = small_gel()
-    dirichlet, loads = gel_traction(gel, 180.0)
-    problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
-    seen = []
-    problem._snes.setMonitor(lambda snes, it, norm: seen.append(norm))
+    problem, seen = monitored_traction_problem(180.0)
     problem.set_load(0.3)
     problem.solve()
     assert problem.diagnosis is not None and "inverts elements" in problem.diagnosis

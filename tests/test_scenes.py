@@ -37,6 +37,7 @@ def test_demo_scenes_load():
     ("material.nu", 0.5, "material.nu"),
     ("material.nu", -1.0, "material.nu"),
     ("loading.total_force", -6.0, "loading.total_force"),
+    ("loading.total_force", 0.0, "loading.total_force must be > 0"),  # K_eff would be 0/0: NaN in metrics.json
     ("geometry.fine_size", -0.6, "geometry.fine_size"),
     ("loading.steps", 5.5, "loading.steps"),
     ("loading.steps", 0, "loading.steps"),

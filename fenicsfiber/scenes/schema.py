@@ -20,7 +20,6 @@ from fenicsfiber.scenes.fiber_model import parse_fiber_sections
 from fenicsfiber.validation import (
     require_choice,
     require_int,
-    require_non_negative,
     require_positive,
 )
 
@@ -52,7 +51,8 @@ class FocalAdhesionLoading:
     max_cutbacks: int = 8
 
     def __post_init__(self):
-        require_non_negative("loading.total_force", self.total_force)
+        # > 0: a zero force has nothing to measure (its K_eff is 0/0, NaN in metrics.json)
+        require_positive("loading.total_force", self.total_force)
         _check_stepping(self)
 
 

@@ -8,6 +8,7 @@ feed stale results forward nor force a needless rerun.  Standard library only.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import sys
@@ -17,16 +18,19 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent
 
 
-def source_digest(files) -> str:
-    """sha256 (16 hex digits) over the names and bytes of ``files``, in sorted order."""
+def source_digest(files, root: Path = PACKAGE.parent) -> str:
+    """sha256 (16 hex digits) over the names (relative to ``root``) and bytes of
+    ``files``, in sorted order."""
     digest = hashlib.sha256()
     for path in sorted(Path(p) for p in files):
-        digest.update(path.relative_to(PACKAGE.parent).as_posix().encode() + b"\0" + path.read_bytes())
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()[:16]
 
 
+@functools.cache
 def code_version() -> dict:
-    """The package version and a digest of every source file of the package."""
+    """The package version and a digest of every source file of the package, read once
+    per process (the code running is the code imported, whatever is edited later)."""
     try:
         version = metadata.version("fenicsfiber")
     except metadata.PackageNotFoundError:

@@ -31,7 +31,6 @@ from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 _log = logging.getLogger(__name__)
 
 
-
 def network_assignment(original_cells: np.ndarray, points: int, library_size: int, seed: int = 0) -> np.ndarray:
     """Library index of the network at each (cell, point), from the cell's original
     (input) index and the point index only, so it does not depend on the partition."""

@@ -4,10 +4,11 @@ Networks live in the nondimensional cube [−0.5, 0.5]³; stresses are scaled to
 with the fiber volume fraction and fiber cross-section (``FiberParameters``).
 """
 
-import hashlib
 import os
 import sys
 from pathlib import Path
+
+from fenicsfiber.provenance import source_digest
 
 
 def _numba_cache_dir(here: Path = Path(__file__).parent) -> str:
@@ -15,11 +16,8 @@ def _numba_cache_dir(here: Path = Path(__file__).parent) -> str:
     it calls into: after an edit of ``kernel.py`` the cached ``batch.evaluate_batch``
     would still run the old solver.  So the cache lives in a folder named by a hash of
     every source file of this package (under $XDG_CACHE_HOME or ~/.cache)."""
-    digest = hashlib.sha1()
-    for path in sorted(here.glob("*.py")):
-        digest.update(path.name.encode() + path.read_bytes())
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    return str(base / "fenicsfiber" / "numba" / digest.hexdigest()[:16])
+    return str(base / "fenicsfiber" / "numba" / source_digest(here.glob("*.py"), root=here))
 
 
 _numba_cache_chosen = "NUMBA_CACHE_DIR" not in os.environ  # a user's own choice wins

@@ -112,7 +112,6 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     code = NOT_CONVERGED
     res = np.inf
     escapes = 0
-    factored = False  # Lv is the exact Hessian's EXACT_PIVOT factor at the accepted state
     while True:  # re-entered after a saddle escape
         while True:
             tmax = assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod)
@@ -216,7 +215,6 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         if not (reusable and drop_tol == EXACT_PIVOT):
             Lv[:] = A
             _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, EXACT_PIVOT, True)
-        factored = True
         saddle = False
         for j in range(ndof):
             if signs[j] < 0.0 and Lv[colptr[j]] ** 2 > SADDLE_PIVOT * abs(A[colptr[j]]):
@@ -232,14 +230,14 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         escapes += 1
         t = 1.0
         reusable = False
-        factored = False
         code = NOT_CONVERGED
-    # the tangent uses the saddle check's factor: the exact Hessian at the converged state,
-    # or after a full exact Newton step of negligible length the factorisation of that step
-    # (off by O(last step)).  It keeps every soft mode: only exact mechanisms are dropped
+    # converged only by way of the saddle check, so Lv is its factor: the exact Hessian at
+    # the converged state, or after a full exact Newton step of negligible length the
+    # factorisation of that step (off by O(last step)).  The tangent keeps every soft
+    # mode: only exact mechanisms are dropped
     _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
-                        tau, dtau, sens, code == CONVERGED and factored and want_tangent,
-                        code == CONVERGED and factored and want_sensitivity)
+                        tau, dtau, sens, code == CONVERGED and want_tangent,
+                        code == CONVERGED and want_sensitivity)
     return code, it, res, escapes
 
 

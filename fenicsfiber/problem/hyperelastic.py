@@ -48,7 +48,7 @@ REDUCED_TAG = 1
 ROUNDOFF = 1e3
 #: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
 STEP_TEST_RESIDUAL = 1e-6
-#: Halvings of a Newton step that would invert an element or fail the material.
+#: Halvings of a Newton step that would invert an element.
 DAMPING_HALVINGS = 12
 #: det F below which a failure message calls the element crushed (a mesh-distortion limit).
 CRUSHED_J = 0.25
@@ -80,10 +80,10 @@ def default_parameters() -> dict:
     }
 
 
-def check_locking(volumetric_integration: str, nu: float | None, field: str = "material.nu") -> None:
+def check_locking(volumetric_integration: str, nu: float, field: str = "material.nu") -> None:
     """Full integration of a nearly incompressible material locks (measured: ν = 0.4999
     gave 0.331 µm FA displacement against 1.609 reduced): refuse it."""
-    if volumetric_integration == "full" and nu is not None and nu >= LOCKING_NU:
+    if volumetric_integration == "full" and nu >= LOCKING_NU:
         raise SceneError(f"{field} = {nu} >= {LOCKING_NU} with solver.volumetric_integration = 'full' locks "
                          "(volumetric stiffness at all 8 Gauss points of a P1 hexahedron); use 'reduced' "
                          f"or {field} < {LOCKING_NU}")
@@ -166,15 +166,14 @@ class HyperelasticProblem:
         self._bc_dofs = bc_dofs[bc_dofs < owned]
         self._load_scale = 0.0
         self._roundoff = 0.0
-        cells = self.domain.topology.index_map(3).size_local
+        self._cells = np.arange(self.domain.topology.index_map(3).size_local, dtype=np.int32)
         self._h_max = self.domain.comm.allreduce(
-            float(self.domain.h(3, np.arange(cells, dtype=np.int32)).max()) if cells else 0.0, op=MPI.MAX)
+            float(self.domain.h(3, self._cells).max()) if len(self._cells) else 0.0, op=MPI.MAX)
         # det F at the Gauss points and the centre (the reduced rule's point)
         gauss, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
         self._trial = fem.Function(self.V)
         self._det = fem.Expression(ufl.det(ufl.Identity(3) + ufl.grad(self._trial)),
                                    np.vstack([gauss, [[0.5, 0.5, 0.5]]]))
-        self._cells = np.arange(cells, dtype=np.int32)
         self._b = fem_petsc.create_vector(self.V)
         self._x = fem_petsc.create_vector(self.V)
         self._A = fem_petsc.create_matrix(self.jacobian_form)
@@ -257,51 +256,41 @@ class HyperelasticProblem:
         return reason.ITERATING
 
     def _damp_step(self, x, y):
-        """Halve the Newton step y (the update is x − y) while the new iterate would
-        invert an element or make the quadrature-point material fail."""
+        """Halve the Newton step y (the update is x − y) while the new iterate would invert
+        an element.  Only inversion is tested: a trial evaluation of quadrature-point
+        networks costs as much as a residual, and a failing one far more (every retry of
+        every failed network); a network failure makes the residual NaN instead, and the
+        load step is cut back."""
         for _ in range(DAMPING_HALVINGS):
             x.copy(self._trial.x.petsc_vec)
             self._trial.x.petsc_vec.axpy(-1.0, y)
             self._trial.x.scatter_forward()
-            why = self._inadmissible()
-            if why is None:
+            worst, where = self._worst_volume_change()
+            if worst > 0.0:
                 return
-            self.diagnosis = why
+            self.diagnosis = f"the Newton step inverts elements ({where})"
             y.scale(0.5)
 
-    def _worst_volume_change(self):
-        """(min det F over the Gauss points and centres, centre of its cell in µm) of the
-        state in ``self._trial`` (collective)."""
+    def _worst_volume_change(self) -> tuple[float, str]:
+        """(min det F over the Gauss points and centres, that value and where its cell is, as
+        text) of the state in ``self._trial`` (collective)."""
         det = self._det.eval(self.domain, self._cells).reshape(len(self._cells), -1)
         local = (float(det.min()), self.domain.comm.rank) if det.size else (np.inf, self.domain.comm.rank)
         worst, rank = self.domain.comm.allreduce(local, op=MPI.MIN)
         where = None
         if self.domain.comm.rank == rank:
             cell = int(np.argmin(det.min(axis=1)))
-            where = dmesh.compute_midpoints(self.domain, 3, np.array([cell], np.int32))[0]
+            centre = dmesh.compute_midpoints(self.domain, 3, np.array([cell], np.int32))[0]
+            where = (f"min det F = {worst:.3g} in the cell centred at "
+                     f"({centre[0]:.3g}, {centre[1]:.3g}, {centre[2]:.3g}) µm")
         return worst, self.domain.comm.bcast(where, root=rank)
-
-    def _inadmissible(self) -> str | None:
-        """Why the state in ``self._trial`` cannot be used (collective), or None.
-
-        Only element inversion is tested here: a trial evaluation of quadrature-point
-        networks costs as much as a residual, and a failing one far more (every retry of
-        every failed network); a network failure makes the residual NaN instead, and the
-        load step is cut back."""
-        worst, where = self._worst_volume_change()
-        if worst <= 0.0:
-            return (f"the Newton step inverts elements (min det F = {worst:.3g} in the cell centred at "
-                    f"({where[0]:.3g}, {where[1]:.3g}, {where[2]:.3g}) µm)")
-        return None
 
     def describe_state(self) -> str:
         """The current state's most compressed element (collective): where a load path
         that cannot go on usually ends, with point loads crushing the elements they act on."""
         self.u.x.petsc_vec.copy(self._trial.x.petsc_vec)
         self._trial.x.scatter_forward()
-        worst, where = self._worst_volume_change()
-        text = (f"min det F = {worst:.3g} in the cell centred at ({where[0]:.3g}, {where[1]:.3g}, "
-                f"{where[2]:.3g}) µm")
+        worst, text = self._worst_volume_change()
         if worst < CRUSHED_J:
             text += (f": elements crushed below {CRUSHED_J:g} of their volume, near the limit of this mesh "
                      "under concentrated (nodal) loads rather than of the solver's tolerances")

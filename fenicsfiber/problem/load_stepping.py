@@ -37,8 +37,9 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     increment and retries, up to ``max_cutbacks`` halvings in a row and never below
     nominal/2^max_cutbacks; after an easy success (fewer than EASY_ITERATIONS Newton
     iterations) the increment doubles back towards the nominal one, after a hard one
-    (over HARD_FRACTION of the iteration limit) it is halved.  (Without that floor, a load that fails from every start would be
-    approached forever in ever smaller successful steps.)  If it still fails, raises
+    (over HARD_FRACTION of the iteration limit) it is halved.  (Without that floor, a
+    load that fails from every start would be approached forever in ever smaller
+    successful steps.)  If it still fails, raises
     ConvergenceError with the last converged state left in ``problem.u``.
     ``on_step(result)`` is called after each converged step.
     """

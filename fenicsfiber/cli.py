@@ -4,10 +4,27 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import tomllib
 
 from fenicsfiber.errors import ConvergenceError, SceneError
+
+EPILOG = """output: under the scene's output.directory (default ./results): a traction run in
+  <name>_h<thickness>/, a shear run in <name>/, a sweep's table in <name>_sweep/,
+  a comparison in comparison/.  A folder is replaced only when its run finished; a
+  failed run writes <folder>.failed/ (status.json says why) and leaves the last good
+  results as they were.  Traction runs keep a checkpoint in <folder>.checkpoint/
+  every output.checkpoint_every load steps until they finish.
+resume: `run --resume` continues from the checkpoint (on any rank count) or reuses
+  finished results made by the same scene and code; `sweep` and `compare` reuse
+  finished runs of the same scene and code (`--rerun`: run all again) and, with
+  --resume, continue unfinished ones from their checkpoints.
+exit codes: 0 done, 2 bad input (scene, options, files, an output folder that cannot
+  be written; checked before any solve), 3 no convergence, 130 interrupted (Ctrl-C;
+  the last checkpoint is kept), 1 internal error.  Under MPI an error on any rank
+  ends every rank with its message.
+"""
 
 
 def _overrides(pairs):
@@ -23,23 +40,28 @@ def _overrides(pairs):
     return out
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="fenicsfiber", description=__doc__)
+def _parser() -> argparse.ArgumentParser:
+    formatter = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(prog="fenicsfiber", description=__doc__, epilog=EPILOG, formatter_class=formatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, help_ in (("run", "run one scene"), ("sweep", "run a traction scene over thicknesses")):
-        p = sub.add_parser(name, help=help_)
-        p.add_argument("scene")
+
+    def scene_command(name, help_, many=False):
+        p = sub.add_parser(name, help=help_, description=help_, epilog=EPILOG, formatter_class=formatter)
+        p.add_argument("scenes" if many else "scene", nargs="+" if many else None, help="scene TOML file")
         p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                       help="override a scene field, e.g. --set geometry.fine_size=1.0")
+                       help="override a scene field with a TOML value, e.g. --set geometry.fine_size=1.0")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
-        if name == "sweep":
-            p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
-    compare = sub.add_parser("compare", help="traction scenes over thicknesses in one table beside the paper's")
-    compare.add_argument("scenes", nargs="+")
-    compare.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: each scene's [sweep]")
-    compare.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of every scene")
-    compare.add_argument("--rerun", action="store_true", help="run again even where a matching saved run exists")
-    compare.add_argument("--quiet", action="store_true", help="no progress bar")
+        return p
+
+    run = scene_command("run", "run one scene")
+    run.add_argument("--resume", action="store_true",
+                     help="continue from the run's checkpoint, or reuse its finished results if they match")
+    for p in (scene_command("sweep", "run a traction scene over thicknesses"),
+              scene_command("compare", "traction scenes over thicknesses in one table beside the paper's",
+                            many=True)):
+        p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
+        p.add_argument("--rerun", action="store_true", help="run again even where a matching finished run exists")
+        p.add_argument("--resume", action="store_true", help="continue unfinished runs from their checkpoints")
     fit = sub.add_parser("fit", help="fit Ef·Af of fiber-model shear scenes to the shear target")
     fit.add_argument("scenes", nargs="+", help="one or more shear scenes; with several, also one picture of all")
     fit.add_argument("--draws", type=int, default=3, help="network library draws (seeds) to average")
@@ -48,65 +70,82 @@ def main(argv=None) -> int:
     gen = networks.add_parser("generate", help="generate a seeded network library (npz)")
     gen.add_argument("--type", required=True, choices=["growth", "delaunay"])
     gen.add_argument("--count", type=int, required=True)
-    gen.add_argument("--seed", type=int, required=True)
-    gen.add_argument("-o", "--output", required=True)
+    gen.add_argument("--seed", type=int, required=True, help="random seed, an integer >= 0")
+    gen.add_argument("-o", "--output", required=True, help="the library file to write (.npz)")
     gen.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="a generator parameter, e.g. --set boundary=clip (stats prints those used)")
     stats = networks.add_parser("stats", help="print a library's statistics beside the paper's")
     stats.add_argument("library")
-    args = parser.parse_args(argv)
-    if args.command == "networks":
-        return _networks(args)
+    return parser
 
+
+def _run(args) -> None:
     from mpi4py import MPI
 
     from fenicsfiber.scenes import load_scene
 
-    try:
-        if args.command == "compare":
-            from fenicsfiber.scenes.comparison import run_comparison
-
-            scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
-            run_comparison(scenes, args.thickness, reuse=not args.rerun, progress=not args.quiet)
-            return 0
-        if args.command == "fit":
-            from fenicsfiber.scenes.fit import fit_fiber_stiffness, fit_picture
-
-            scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
-            results = [fit_fiber_stiffness(scene, args.draws) for scene in scenes]
-            if len(results) > 1 and MPI.COMM_WORLD.rank == 0 and scenes[0].outputs.pictures:
-                path = scenes[0].output_dir / "shear_fit_all.png"
-                fit_picture(results, path)
-                print(f"wrote {path}")
-            return 0
+    if args.command in ("compare", "fit"):
+        scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
+    else:
         scene = load_scene(args.scene, _overrides(args.set))
-        if args.command == "run":
-            from fenicsfiber.scenes.runner import run_scene
+    if args.command == "compare":
+        from fenicsfiber.scenes.comparison import run_comparison
 
-            result = run_scene(scene, progress=not args.quiet)
-            if MPI.COMM_WORLD.rank == 0:
-                shown = {k: v for k, v in result.items() if not isinstance(v, list)}
-                print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
-        else:
-            from fenicsfiber.scenes.sweep import run_sweep
+        run_comparison(scenes, args.thickness, reuse=not args.rerun, progress=not args.quiet, resume=args.resume)
+    elif args.command == "fit":
+        from fenicsfiber.scenes.fit import fit_fiber_stiffness, fit_picture
 
-            thicknesses = args.thickness or scene.sweep_thickness
-            if not thicknesses:
-                raise SceneError("sweep needs --thickness or a [sweep] thickness list in the scene")
-            run_sweep(scene, [float(h) for h in thicknesses], progress=not args.quiet)
+        results = [fit_fiber_stiffness(scene, args.draws) for scene in scenes]
+        if len(results) > 1 and MPI.COMM_WORLD.rank == 0 and scenes[0].outputs.pictures:
+            path = scenes[0].output_dir / "shear_fit_all.png"
+            fit_picture(results, path)
+            print(f"wrote {path}")
+    elif args.command == "run":
+        from fenicsfiber.scenes.runner import run_scene
+
+        result = run_scene(scene, progress=not args.quiet, resume=args.resume)
+        if MPI.COMM_WORLD.rank == 0:
+            shown = {k: v for k, v in result.items() if not isinstance(v, (list, dict))}
+            print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items()))
+    else:
+        from fenicsfiber.scenes.sweep import run_sweep
+
+        run_sweep(scene, args.thickness, progress=not args.quiet, reuse=not args.rerun, resume=args.resume)
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "networks":
+        return _networks(args)
+    interrupted = []
+
+    def on_interrupt(signum, frame):
+        # remembered: PETSc turns an exception raised inside its callbacks into its own
+        # error 101, which would otherwise read as an internal error
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_interrupt)
+    try:
+        _run(args)
     except SceneError as err:
-        return _fail(f"invalid scene: {err}", 2)
+        return _fail(f"invalid input: {err}", 2)
     except ConvergenceError as err:
         return _fail(str(err), 3)
     except KeyboardInterrupt:
-        return _fail("interrupted", 130)
+        return _fail("interrupted (the last checkpoint, if any, is kept)", 130)
     except OSError as err:  # an output folder that cannot be written, a scene that cannot be read
-        return _fail(f"{err.strerror or err}: {err.filename or ''}", 2)
+        where = f": {err.filename}" if err.filename else ""
+        return _fail(f"{err.strerror or err}{where}", 2)
     except Exception as err:  # noqa: BLE001 - any other error must still end every rank
+        if interrupted:
+            return _fail("interrupted (the last checkpoint, if any, is kept)", 130)
         import traceback
 
         traceback.print_exc()
         return _fail(f"internal error: {type(err).__name__}: {err}", 1)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return 0
 
 
@@ -136,6 +175,9 @@ def _networks(args) -> int:
             print(statistics_table(stats, meta["generator"]))
     except SceneError as err:
         print(f"fenicsfiber: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"fenicsfiber: {err.strerror or err}" + (f": {err.filename}" if err.filename else ""), file=sys.stderr)
         return 2
     return 0
 

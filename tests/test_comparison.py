@@ -8,7 +8,7 @@ from mpi4py import MPI
 from conftest import REPO
 from fenicsfiber.analysis import paper
 from fenicsfiber.errors import SceneError
-from fenicsfiber.scenes import comparison, load_scene
+from fenicsfiber.scenes import comparison, load_scene, runner
 from fenicsfiber.scenes.comparison import run_comparison
 
 COARSE = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 3}
@@ -51,12 +51,12 @@ def test_comparison_table_ratios_and_reuse(shared_tmp, monkeypatch):
     def no_run(*args, **kwargs):
         raise AssertionError("a matching saved run was run again")
 
-    monkeypatch.setattr(comparison, "run_traction", no_run)
+    monkeypatch.setattr(runner, "run_traction", no_run)
     again = run_comparison(scenes(shared_tmp), [10.0, 5.0], progress=False)
     assert again == json.loads(json.dumps(summary))
     # a changed physics field (the FA force) changes the fingerprint: that run is redone
     calls = []
-    monkeypatch.setattr(comparison, "run_traction", lambda scene, comm, progress: calls.append(scene) or {})
+    monkeypatch.setattr(runner, "run_traction", lambda scene, comm, progress, resume: calls.append(scene) or {})
     changed = scenes(shared_tmp)[0]
     with pytest.raises(KeyError):  # the stub returns no metrics; what matters is that it was called
         run_comparison([load_scene(REPO / "demos" / "continuum_sweep.toml",

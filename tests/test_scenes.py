@@ -115,7 +115,9 @@ def test_partition_independent_fa_displacement(shared_tmp):
     scene = load_scene(SWEEP, overrides)
     here = run_traction(scene, MPI.COMM_WORLD, progress=False)["fa_displacement_mean_um"]
     if MPI.COMM_WORLD.size > 1:
-        other = run_traction(scene, MPI.COMM_SELF, progress=False)["fa_displacement_mean_um"]
+        # each rank alone, into a folder of its own (two runs into one folder would replace each other)
+        alone = load_scene(SWEEP, {**overrides, "output.directory": f"{shared_tmp}/alone{MPI.COMM_WORLD.rank}"})
+        other = run_traction(alone, MPI.COMM_SELF, progress=False)["fa_displacement_mean_um"]
     else:  # serial run: compare against the same scene on two ranks
         args = " ".join(f"--set {k}={str(v).lower() if isinstance(v, bool) else repr(v)}"
                         for k, v in overrides.items())

@@ -60,6 +60,8 @@ class NetworkStress:
         self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
         original = np.asarray(domain.topology.original_cell_index)[self.cells]
         ids = network_assignment(original, npts, len(library.networks), seed)
+        # the partition-independent key of each point (checkpoints)
+        self.point_keys = (np.asarray(original, np.int64)[:, None] * npts + np.arange(npts)).ravel()
         self.model = NetworkModel(library, fibers, ids, options)
         self.matrix = matrix
         cell = domain.basix_cell()
@@ -157,3 +159,20 @@ class NetworkStress:
     def rollback(self) -> None:
         self.model.rollback()
         self._evaluated_F = None  # the trial state is gone
+
+    # --- RestartableMaterial -------------------------------------------------
+    def committed_state(self):
+        comm = self.domain.comm
+        counters = {"regularised": comm.allreduce(np.array(self._regularised or [0], np.int64), op=MPI.SUM).tolist()
+                    if self._regularised else [],
+                    "saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
+                    "evaluations": self.evaluations}
+        return self.model.committed_fields(), counters
+
+    def restore_committed(self, fields, counters) -> None:
+        self.model.restore_fields(fields)
+        root = self.domain.comm.rank == 0  # the counters are sums over ranks: one rank holds them
+        self._regularised = [int(c) if root else 0 for c in counters["regularised"]]
+        self._saddle_escapes = int(counters["saddle_escapes"]) if root else 0
+        self.evaluations = int(counters["evaluations"])
+        self._evaluated_F = None

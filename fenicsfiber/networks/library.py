@@ -37,6 +37,8 @@ def generate(kind: str, count: int, seed: int, **parameters) -> tuple[list[Netwo
         raise SceneError(f"network type must be one of {sorted(GENERATORS)}, got {kind!r}")
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise SceneError(f"network count must be an integer >= 1, got {count!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SceneError(f"network seed must be an integer >= 0, got {seed!r}")
     generator = GENERATORS[kind][0]
     used = generator_parameters(kind, parameters)
     rng = np.random.default_rng(seed)
@@ -62,8 +64,28 @@ def generator_parameters(kind: str, parameters: dict) -> dict:
 
 
 def generate_library(kind: str, count: int, seed: int, path: str | Path, **parameters) -> Path:
+    if Path(path).is_dir():
+        raise SceneError(f"library output {path} is a directory; give a file name (e.g. {Path(path) / 'library.npz'})")
     networks, used = generate(kind, count, seed, **parameters)
     return save_library(path, networks, kind, used, seed)
+
+
+def read_library(path: str | Path) -> tuple[list[Network], dict]:
+    """(networks, metadata) of a library file, or a SceneError saying what the file is not."""
+    import zipfile
+
+    path = Path(path)
+    if not path.exists():
+        raise SceneError(f"library file {path} does not exist")
+    if path.is_dir():
+        raise SceneError(f"library file {path} is a directory, not a network library (.npz)")
+    try:
+        return load_library(path)
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError):
+        raise SceneError(f"{path} is not a network library (an .npz written by `fenicsfiber networks "
+                         "generate`)") from None
+    except KeyError as err:
+        raise SceneError(f"{path} is an .npz but not a fenicsfiber network library (no {err})") from None
 
 
 def statistics(networks: list[Network]) -> dict:
@@ -102,5 +124,5 @@ def statistics_table(stats: dict, kind: str | None) -> str:
 
 
 def library_statistics(path: str | Path) -> tuple[dict, dict]:
-    networks, meta = load_library(path)
+    networks, meta = read_library(path)
     return statistics(networks), meta

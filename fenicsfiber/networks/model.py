@@ -156,6 +156,29 @@ class NetworkModel:
         """Forget the trial state (the next evaluation starts from the committed one anyway)."""
         self._restore()
 
+    def _sizes(self) -> dict[str, np.ndarray]:
+        """Values per point of each committed field."""
+        ones = np.ones(self.points, np.int64)
+        ndof = np.diff(self.x_ptr)
+        return {"x": ndof, "sens": 9 * ndof if self.options.predictor else 0 * ones,
+                "F_last": 9 * ones, "has_sens": ones, "prefer_tether": ones}
+
+    def committed_fields(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The committed state per point: name -> (values per point, flat values)."""
+        sizes = self._sizes()
+        return {name: (sizes[name], value.reshape(-1).copy()) for name, value in self._committed.items()}
+
+    def restore_fields(self, fields: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+        """Make ``fields`` (as ``committed_fields`` gives them) the committed and trial state."""
+        for name, expected in self._sizes().items():
+            sizes, flat = fields[name]
+            if not np.array_equal(np.asarray(sizes), expected):
+                raise ValueError(f"committed field {name!r} does not fit these networks (another library "
+                                 "or placement)")
+            committed = self._committed[name]
+            committed.reshape(-1)[:] = np.asarray(flat, committed.dtype)
+        self._restore()
+
     def _restore(self) -> None:
         for name, value in self._committed.items():
             np.copyto(getattr(self, name), value)

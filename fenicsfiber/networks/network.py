@@ -79,8 +79,11 @@ def save_library(path: str | Path, networks: list[Network], generator: str, para
     meta = {"generator": generator, "parameters": parameters, "seed": seed, "count": len(networks)}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")  # per writer: jobs may share a cache
-    np.savez_compressed(tmp, metadata=np.array(json.dumps(meta)), **arrays)
-    tmp.replace(path)
+    try:
+        np.savez_compressed(tmp, metadata=np.array(json.dumps(meta)), **arrays)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)  # nothing half-written is left (after a failed replace too)
     return path
 
 

@@ -24,8 +24,21 @@ class LoadStepResult:
     cutbacks: int
 
 
+@dataclasses.dataclass
+class LoadPath:
+    """Where a load ramp stands after its last converged step: with the problem's u and
+    committed material state, all it takes to continue the ramp exactly as if it had not
+    stopped (a checkpoint saves it; ``solve_load_path`` updates it in place)."""
+
+    load: float = 0.0
+    increment: float | None = None  # the next increment tried (None: the nominal 1/steps)
+    previous_increment: float = 0.0
+    u_previous: np.ndarray | None = None  # converged u one step before the current one
+    history: list[LoadStepResult] = dataclasses.field(default_factory=list)
+
+
 def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int = 8, on_step=None,
-                    extrapolate: bool = True) -> list[LoadStepResult]:
+                    extrapolate: bool = True, path: LoadPath | None = None) -> list[LoadStepResult]:
     """Ramp the load factor 0 → 1 in ``steps`` equal increments.
 
     With ``extrapolate`` each Newton solve starts from the displacement linearly
@@ -41,14 +54,16 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     load that fails from every start would be approached forever in ever smaller
     successful steps.)  If it still fails, raises
     ConvergenceError with the last converged state left in ``problem.u``.
-    ``on_step(result)`` is called after each converged step.
+    ``on_step(result)`` is called after each converged step, once ``path`` (if given,
+    the state to continue from, with ``problem.u`` its converged u) is updated.
     """
     nominal = 1.0 / steps
     smallest = nominal * 0.5**max_cutbacks
-    increment, load, cuts = nominal, 0.0, 0
+    path = LoadPath() if path is None else path
+    increment, load, cuts = path.increment or nominal, path.load, 0
     saved = problem.u.x.array.copy()
-    previous, previous_increment = None, 0.0  # the converged step before ``saved``
-    history = []
+    previous, previous_increment = path.u_previous, path.previous_increment  # the step before ``saved``
+    history = path.history
     while load < 1.0 - 1e-12:
         trial = min(load + increment, 1.0)
         problem.set_load(trial)
@@ -80,12 +95,14 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
         problem.commit()
         result = LoadStepResult(load, iterations, residual, cuts)
         history.append(result)
-        if on_step is not None:
-            on_step(result)
         cuts = 0
         if iterations < EASY_ITERATIONS:
             increment = min(nominal, 2.0 * increment)
         elif iterations > HARD_FRACTION * problem.max_iterations:
             # never below half-way to the floor, so that cut-backs keep room to work
             increment = max(0.5 * increment, nominal * 0.5 ** (max_cutbacks // 2))
+        path.load, path.increment, path.previous_increment, path.u_previous = load, increment, \
+            previous_increment, previous
+        if on_step is not None:
+            on_step(result)
     return history

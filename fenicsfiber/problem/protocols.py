@@ -21,6 +21,10 @@ depend on the iterate sequence, the load-step history within a step, or the rank
 2. ``commit()`` makes the state of the last ``evaluate`` the committed one; any
    switch of internal strategy (for networks: the fallback tether) happens here.
 3. ``rollback()`` forgets the trial state (the committed one is untouched).
+
+A material whose committed state is more than u (networks: node positions, their
+sensitivities, the tether choice) implements ``RestartableMaterial`` too, so that a
+checkpoint can save it and a restart, on any rank count, continue exactly.
 """
 
 from __future__ import annotations
@@ -85,6 +89,27 @@ class QuadraturePointMaterial(Protocol):
 
     def solver_summary(self) -> dict:
         """Counts and timings over the committed steps (collective)."""
+
+
+#: A material's committed state by field: name -> (values per point (points,), flat values).
+PointFields = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+@runtime_checkable
+class RestartableMaterial(Protocol):
+    """Committed state keyed by quadrature point, independent of the partition."""
+
+    #: one int64 key per owned point, the same whatever the rank count (e.g. from the
+    #: cell's original index and the point's index in the cell)
+    point_keys: np.ndarray
+
+    def committed_state(self) -> tuple[PointFields, dict]:
+        """(per-point fields in ``point_keys`` order, counters summed over all ranks).
+        Collective."""
+
+    def restore_committed(self, fields: PointFields, counters: dict) -> None:
+        """Make ``fields`` (in ``point_keys`` order) the committed and the trial state;
+        ``counters`` as ``committed_state`` gave them (held by rank 0 from then on)."""
 
 
 class LoadSteppedProblem(Protocol):

@@ -3,21 +3,25 @@ thicknesses, in one table beside the paper's Tables 2 and 3, with K_eff, K_eff/K
 (a Fig. 6 analogue PNG), the propagation depths and Δα.
 
 A run whose saved ``metrics.json`` carries the same scene fingerprint (every physics
-field of the scene at that thickness) is reused, so a long comparison can be resumed
-and extended; ``reuse=False`` runs everything again.
+field of the scene at that thickness, and the code version) is reused, so a long
+comparison can be resumed and extended; ``reuse=False`` runs everything again, and
+``resume=True`` continues an unfinished run from its checkpoint.  A thickness sweep
+(``fenicsfiber.scenes.sweep``) is a comparison of one scene: it takes its runs from
+``thickness_runs`` too.
 """
 
 from __future__ import annotations
-
-import json
 
 from mpi4py import MPI
 
 from fenicsfiber.analysis import paper
 from fenicsfiber.analysis.thickness import fit_saturation
 from fenicsfiber.errors import SceneError
+from fenicsfiber.io.run_folder import RunFolder, check_distinct_folders
 from fenicsfiber.io.tables import format_table, write_csv, write_json
-from fenicsfiber.scenes.runner import run_traction
+from fenicsfiber.scenes.runner import saved_or_run
+from fenicsfiber.scenes.schema import FocalAdhesionLoading
+from fenicsfiber.validation import require_positive
 
 #: (column, metric key or callable of (row, model, h), format) of the comparison table.
 COLUMNS = (
@@ -40,23 +44,29 @@ COLUMNS = (
 RISE_SPAN = (50.0, 200.0)
 
 
-def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, progress: bool = True) -> dict:
-    """The metrics of ``scene`` at its thickness: the saved ones if they match, else a run."""
-    path = scene.output_dir / f"{scene.name}_h{scene.geometry.thickness:g}" / "metrics.json"
-    saved = None
-    if comm.rank == 0 and reuse and path.exists():
-        saved = json.loads(path.read_text())
-        if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
-            saved = None
-    saved = comm.bcast(saved, root=0)
-    if saved is not None:
-        return saved
-    # rank 0's metrics on every rank (wall times differ per rank), as a reuse would give
-    return comm.bcast(run_traction(scene, comm, progress), root=0)
+def thicknesses_of(scene, thicknesses=None) -> list[float]:
+    """The thicknesses (µm) to run ``scene`` at, checked before any run: the given ones or
+    the scene's [sweep]; each > 0 and each with a result folder of its own."""
+    if not isinstance(scene.loading, FocalAdhesionLoading):
+        raise SceneError(f"scene {scene.name!r}: thickness runs need loading.type = 'focal_adhesion'")
+    if not scene.outputs.metrics:
+        raise SceneError(f"scene {scene.name!r}: thickness runs need output.metrics = true "
+                         "(their table is made of the saved metrics)")
+    hs = [require_positive("thickness", h) for h in (thicknesses or scene.sweep_thickness)]
+    if not hs:
+        raise SceneError(f"scene {scene.name!r}: no thicknesses (give --thickness, or a [sweep] thickness list)")
+    check_distinct_folders(scene.name, hs)
+    return hs
+
+
+def thickness_runs(scene, hs, comm=MPI.COMM_WORLD, reuse: bool = True, resume: bool = False,
+                   progress: bool = True) -> list[dict]:
+    """The metrics of ``scene`` at each thickness: saved ones that match, else runs."""
+    return [saved_or_run(scene.with_thickness(h), comm, reuse, resume, progress) for h in hs]
 
 
 def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = True,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, resume: bool = False) -> dict:
     """Every scene at every thickness (default: each scene's [sweep]); writes
     ``comparison/`` (JSON, CSV, a Markdown table, effective_stiffness.png) under the
     first scene's output directory and returns the summary."""
@@ -65,15 +75,10 @@ def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = 
     names = [s.name for s in scenes]
     if len(set(names)) != len(names):
         raise SceneError(f"scene names must differ (their runs share an output folder): {names}")
-    for scene in scenes:
-        if not hasattr(scene.loading, "total_force"):
-            raise SceneError(f"scene {scene.name!r}: a comparison needs loading.type = 'focal_adhesion'")
+    plan = [(scene, thicknesses_of(scene, thicknesses)) for scene in scenes]  # all checked before any run
     models = {}
-    for scene in scenes:
-        hs = [float(h) for h in (thicknesses or scene.sweep_thickness)]
-        if not hs:
-            raise SceneError(f"scene {scene.name!r}: no thicknesses (give them, or a [sweep] list)")
-        runs = [saved_or_run(scene.with_thickness(h), comm, reuse, progress) for h in hs]
+    for scene, hs in plan:
+        runs = thickness_runs(scene, hs, comm, reuse, resume, progress)
         reference = runs[0]["effective_stiffness_kPa"]
         rows = []
         for h, run in zip(hs, runs):
@@ -89,17 +94,17 @@ def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = 
             entry["fa_displacement_rise"] = u[RISE_SPAN[1]] / u[RISE_SPAN[0]] - 1.0
         models[scene.name] = entry
     summary = {"models": models}
-    if comm.rank == 0:
-        out = scenes[0].output_dir / "comparison"
-        text = comparison_table(summary)
-        write_json(out / "comparison.json", summary)
-        write_csv(out / "comparison.csv", [{"scene": n, **r} for n, e in models.items() for r in e["runs"]])
-        (out / "comparison.md").write_text(text + "\n")
-        if scenes[0].outputs.pictures:
-            from fenicsfiber.io.pictures import stiffness_picture
+    with RunFolder(scenes[0].output_dir / "comparison", comm) as out:
+        if comm.rank == 0:
+            text = comparison_table(summary)
+            write_json(out / "comparison.json", summary)
+            write_csv(out / "comparison.csv", [{"scene": n, **r} for n, e in models.items() for r in e["runs"]])
+            (out / "comparison.md").write_text(text + "\n")
+            if scenes[0].outputs.pictures:
+                from fenicsfiber.io.pictures import stiffness_picture
 
-            stiffness_picture(*_stiffness_curves(summary), out / "effective_stiffness.png")
-        print(text)
+                stiffness_picture(*_stiffness_curves(summary), out / "effective_stiffness.png")
+            print(text)
     return summary
 
 

@@ -95,9 +95,16 @@ def cached_library(kind: str, spec: NetworkSpec, comm):
     key = json.dumps({"type": kind, "count": spec.count, "seed": spec.seed, "generator": spec.generator,
                       "code": generator_code}, sort_keys=True)
     path = cache_dir() / "networks" / f"{kind}-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
+    error = None
     if comm.rank == 0 and not path.exists():
-        generate_library(kind, spec.count, spec.seed, path, **spec.generator)
-    comm.barrier()
+        try:
+            generate_library(kind, spec.count, spec.seed, path, **spec.generator)
+        except (SceneError, OSError) as err:  # told to every rank, which would else wait for ever
+            error = (type(err), str(err))
+    error = comm.bcast(error, root=0)
+    if error is not None:
+        kind_, message = error
+        raise (SceneError if kind_ is SceneError else OSError)(f"network library {path}: {message}")
     networks, _ = load_library(path)
     return CompiledLibrary(networks)
 

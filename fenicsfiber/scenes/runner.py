@@ -1,12 +1,17 @@
 """Run a validated scene: build only what it names, solve, write what it asks for.
 
 Outputs go to ``<output.directory>/<name>[_h<thickness>]/``: ``metrics.json`` (and
-``.csv``), ``fields.xdmf`` and PNG pictures; a failed run writes ``status.json``
-with the message and keeps the fields of the last converged step.
+``.csv``), ``status.json``, ``fields.xdmf`` and PNG pictures.  The folder is replaced
+whole when a run finishes (``fenicsfiber.io.run_folder``); a failed run leaves it as
+it was and writes ``<folder>.failed/`` (``status.json`` with the message, the fields
+up to the last converged step).  A traction run saves a checkpoint
+(``<folder>.checkpoint/``) every ``output.checkpoint_every`` load steps, removed once
+the run is done; ``resume=True`` continues from it.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -14,21 +19,23 @@ import numpy as np
 from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError
-from fenicsfiber.provenance import run_record
+from fenicsfiber.io.checkpoint import Checkpoint
+from fenicsfiber.io.run_folder import RunFolder, folder_name
 from fenicsfiber.io.tables import write_csv, write_json
 from fenicsfiber.problem.hyperelastic import HyperelasticProblem
-from fenicsfiber.problem.load_stepping import solve_load_path
+from fenicsfiber.problem.load_stepping import LoadPath, solve_load_path
+from fenicsfiber.provenance import run_record
 
 
 class Progress:
     """A tqdm bar over the load factor on rank 0 with a one-line summary per step."""
 
-    def __init__(self, comm, steps: int, label: str, enabled: bool):
-        self.steps, self.done, self.bar = steps, 0.0, None
+    def __init__(self, comm, steps: int, label: str, enabled: bool, start: float = 0.0):
+        self.steps, self.done, self.bar = steps, start * steps, None
         if enabled and comm.rank == 0:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=steps, desc=label, unit="step", file=sys.stderr,
+            self.bar = tqdm(total=steps, initial=self.done, desc=label, unit="step", file=sys.stderr,
                             bar_format="{l_bar}{bar}| {n:.1f}/{total} [{elapsed}<{remaining}]")
 
     def step(self, result) -> None:
@@ -60,30 +67,40 @@ def _rank0(comm, action, *args):
         action(*args)
 
 
-def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
-    """The gel cell-traction run at ``scene.geometry.thickness``; returns the metrics."""
+def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool = False) -> dict:
+    """The gel cell-traction run at ``scene.geometry.thickness``; returns the metrics.
+    With ``resume``, continues from the run's checkpoint if there is one."""
+    final = scene.output_dir / folder_name(scene.name, scene.geometry.thickness)
+    checkpoint = Checkpoint(final, scene.fingerprint, comm)
+    with RunFolder(final, comm) as out:  # writable, checked before anything is built
+        metrics = _traction(scene, comm, progress, out, checkpoint, resume and checkpoint.exists)
+    checkpoint.remove()
+    return metrics
+
+
+def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
     from fenicsfiber.analysis.traction import top_surface_profile, traction_metrics
     from fenicsfiber.mesh import build_gel_mesh
     from fenicsfiber.problem.loads import gel_traction
 
-    g, outputs = scene.geometry, scene.outputs
-    out = scene.output_dir / f"{scene.name}_h{g.thickness:g}"
+    g, outputs, loading = scene.geometry, scene.outputs, scene.loading
     start = time.perf_counter()
     gel = build_gel_mesh(g, comm)
-    dirichlet, point_loads = gel_traction(gel, scene.loading.total_force)
+    dirichlet, point_loads = gel_traction(gel, loading.total_force)
     problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh), dirichlet, point_loads, scene.solver)
+    path = checkpoint.load(problem) if resume else LoadPath()
+    resumed_from = path.load
     sampler = writer = None
     if outputs.stress:
         from fenicsfiber.analysis.stress import StressSampler
 
         sampler = StressSampler(problem)
-    if outputs.xdmf:
+    if outputs.xdmf:  # from the resumed step on, after a resume
         from fenicsfiber.io.xdmf import FieldWriter
 
-        out.mkdir(parents=True, exist_ok=True)
         writer = FieldWriter(out / "fields.xdmf", problem, with_stress=sampler is not None)
 
-    bar = Progress(comm, scene.loading.steps, f"h={g.thickness:g} µm", progress)
+    bar = Progress(comm, loading.steps, f"h={g.thickness:g} µm", progress, start=path.load)
 
     def on_step(result):
         bar.step(result)
@@ -94,6 +111,9 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
                 _, (alpha, delta, direction) = microstructure()
                 writer.write_cell_fields(1.0, {"alpha": alpha, "delta_alpha": delta,
                                                "alignment_direction": direction})
+        every = outputs.checkpoint_every
+        if every and len(path.history) % every == 0 and result.load_factor < 1.0 - 1e-12:
+            checkpoint.save(problem, path, loading.steps)
 
     cache = {}
 
@@ -106,9 +126,9 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         return cache["value"]
 
     try:
-        history = solve_load_path(problem, scene.loading.steps, scene.loading.max_cutbacks, on_step)
+        history = solve_load_path(problem, loading.steps, loading.max_cutbacks, on_step, path=path)
     except ConvergenceError as err:
-        force = scene.loading.total_force
+        force = loading.total_force
         err = ConvergenceError(f"{err} (cell force reached: {err.last_converged_load * force:.4g} of {force:.4g} nN)",
                                err.last_converged_load)
         _rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
@@ -125,15 +145,16 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     metrics = {"scene": scene.name, "model": scene.model, "scene_fingerprint": scene.fingerprint, "converged": True,
                "load_steps": len(history), "newton_iterations": int(sum(r.iterations for r in history)),
                "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
-               "wall_time_s": solve_time}
+               "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
     if outputs.metrics:
         gauss = sampler.gauss() if sampler is not None else None
         nodal = sampler.nodal(gauss) if sampler is not None else None
-        metrics.update(traction_metrics(gel, problem.u, nodal, gauss, scene.loading.total_force))
+        metrics.update(traction_metrics(gel, problem.u, nodal, gauss, loading.total_force))
         if scene.fibers is not None:
             metrics.update(microstructure()[0])
             metrics.update(problem.material.solver_summary())
     profile = top_surface_profile(gel, problem.u) if (outputs.metrics or outputs.pictures) else None
+    metrics["top_surface_profile"] = None if profile is None else profile.tolist()
     if outputs.pictures:
         from fenicsfiber.io.pictures import displacement_picture, profile_picture
 
@@ -145,17 +166,42 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     if comm.rank == 0:
         if outputs.metrics:
             write_json(out / "metrics.json", {**metrics, **record})
-            write_csv(out / "metrics.csv", [metrics])
+            write_csv(out / "metrics.csv", [{k: v for k, v in metrics.items() if k != "top_surface_profile"}])
             write_csv(out / "top_surface_profile.csv",
                       [{"x_um": x, "u_magnitude_um": u} for x, u in profile])
         write_json(out / "status.json", {"converged": True, "scene_fingerprint": scene.fingerprint, **record})
-    metrics["top_surface_profile"] = None if profile is None else profile.tolist()
     problem.destroy()
     return metrics
 
 
+def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, resume: bool = False,
+                 progress: bool = True) -> dict:
+    """The metrics of traction ``scene``: the saved ones if ``reuse`` and they were made by
+    the same physics and code (fingerprint), else a run (continued from its checkpoint
+    with ``resume``).  Rank 0's metrics on every rank (wall times differ per rank), as a
+    reuse gives."""
+    path = scene.output_dir / folder_name(scene.name, scene.geometry.thickness) / "metrics.json"
+    saved = None
+    if comm.rank == 0 and reuse and path.exists():
+        saved = json.loads(path.read_text())
+        if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
+            saved = None
+    saved = comm.bcast(saved, root=0)
+    if saved is not None:
+        return saved
+    return comm.bcast(run_traction(scene, comm, progress, resume), root=0)
+
+
 def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     """Simple shear of a block to ``loading.max_shear_strain``; τ(γ) from the top-face reaction."""
+    writes = scene.outputs.metrics or scene.outputs.pictures
+    if not writes:
+        return _shear(scene, comm, progress, None)
+    with RunFolder(scene.output_dir / folder_name(scene.name), comm) as out:
+        return _shear(scene, comm, progress, out)
+
+
+def _shear(scene, comm, progress, out) -> dict:
     from dolfinx import fem, mesh as dmesh
 
     from fenicsfiber.analysis.paper import SHEAR_TARGET
@@ -184,12 +230,11 @@ def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         problem.destroy()
     gamma, tau = np.array(curve).T
     result = {"scene": scene.name, "shear_strain": gamma.tolist(), "shear_stress_Pa": tau.tolist()}
-    if comm.rank == 0 and (scene.outputs.metrics or scene.outputs.pictures):
-        out = scene.output_dir / scene.name
+    if comm.rank == 0 and out is not None:
         if scene.outputs.metrics:
             write_csv(out / "shear_curve.csv", [{"shear_strain": g_, "shear_stress_Pa": t_}
                                                 for g_, t_ in zip(gamma, tau)])
-            write_json(out / "shear_curve.json", result)
+            write_json(out / "shear_curve.json", {**result, **run_record(scene.physics(), comm.size)})
         if scene.outputs.pictures:
             from fenicsfiber.io.pictures import curve_picture
 
@@ -200,7 +245,11 @@ def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     return result
 
 
-def run_scene(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
-    if scene.geometry.__class__.__name__ == "GelGeometry":
-        return run_traction(scene, comm, progress)
+def run_scene(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool = False) -> dict:
+    """Run ``scene``; with ``resume`` a traction scene whose finished results match is
+    not run again, and an unfinished one continues from its checkpoint."""
+    from fenicsfiber.mesh.gel import GelGeometry
+
+    if isinstance(scene.geometry, GelGeometry):
+        return saved_or_run(scene, comm, reuse=resume, resume=resume, progress=progress)
     return run_shear(scene, comm, progress)

@@ -2,12 +2,15 @@
 
 A scene is rejected, before anything is built or written, for unknown keys,
 missing fields or out-of-range values; the message names the field and the range.
+The physics has no silent defaults: ``REQUIRED`` lists the fields a scene must give
+(every material parameter besides); the numerics and outputs have defaults.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 import tomllib
 from pathlib import Path
 
@@ -25,6 +28,11 @@ from fenicsfiber.validation import (
 
 MODELS = {"continuum", "growth", "delaunay"}
 LOADINGS = {"focal_adhesion", "simple_shear"}
+#: Fields without a default, per section (with every parameter of the material type).
+REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},
+            "loading": {"focal_adhesion": ("total_force",), "simple_shear": ("max_shear_strain",)}}
+#: A scene name is a folder name under output.directory: no path separators, no "..".
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +82,7 @@ class Outputs:
     stress: bool = True
     xdmf: bool = True
     pictures: bool = True
+    checkpoint_every: int = 5  # load steps between checkpoints of a traction run (0: none)
 
     def __post_init__(self):
         if not isinstance(self.directory, str) or not self.directory:
@@ -81,6 +90,7 @@ class Outputs:
         for name in ("metrics", "stress", "xdmf", "pictures"):
             if not isinstance(getattr(self, name), bool):
                 raise SceneError(f"output.{name} must be true or false, got {getattr(self, name)!r}")
+        require_int("output.checkpoint_every", self.checkpoint_every, minimum=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,11 +141,15 @@ def _table(raw: dict, key: str, required: bool = True) -> dict:
     return dict(raw[key])
 
 
-def _build(section: str, cls, values: dict):
+def _build(section: str, cls, values: dict, required=()):
     allowed = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - allowed
     if unknown:
         raise SceneError(f"{section}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    missing = [name for name in required if name not in values]
+    if missing:
+        raise SceneError(f"missing field(s) {', '.join(f'{section}.{m}' for m in missing)} (no default: "
+                         "physics is never guessed)")
     for field in dataclasses.fields(cls):
         if field.name in values and field.type in ("float",) and isinstance(values[field.name], int) \
                 and not isinstance(values[field.name], bool):
@@ -174,8 +188,10 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     for dotted, value in (overrides or {}).items():
         *path, leaf = dotted.split(".")
         node = raw
-        for key in path:
+        for depth, key in enumerate(path):
             node = node.setdefault(key, {})
+            if not isinstance(node, dict):
+                raise SceneError(f"cannot set {dotted!r}: {'.'.join(path[:depth + 1])} is a value, not a table")
         node[leaf] = value
 
     top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep",
@@ -183,28 +199,31 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     unknown = set(raw) - top_allowed
     if unknown:
         raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
-    if "name" not in raw or not isinstance(raw["name"], str) or not raw["name"]:
-        raise SceneError("name must be a non-empty string")
+    if not isinstance(raw.get("name"), str) or not NAME.fullmatch(raw["name"]):
+        raise SceneError(f"name must be a folder name (letters, digits, '_', '.', '-', not starting with '.' "
+                         f"or '-'; it names the result folder under output.directory), got {raw.get('name')!r}")
     model = require_choice("model", raw.get("model"), MODELS)
 
     loading_raw = _table(raw, "loading")
     loading_type = require_choice("loading.type", loading_raw.pop("type", None), LOADINGS)
     geometry_raw = _table(raw, "geometry")
-    if loading_type == "focal_adhesion":
-        loading = _build("loading", FocalAdhesionLoading, loading_raw)
-        geometry = _build("geometry", GelGeometry, geometry_raw)
-    else:
-        loading = _build("loading", SimpleShearLoading, loading_raw)
-        geometry = _build("geometry", BlockGeometry, geometry_raw)
+    loading_cls, geometry_cls = ((FocalAdhesionLoading, GelGeometry) if loading_type == "focal_adhesion"
+                                 else (SimpleShearLoading, BlockGeometry))
+    loading = _build("loading", loading_cls, loading_raw, REQUIRED["loading"][loading_type])
+    geometry = _build("geometry", geometry_cls, geometry_raw, REQUIRED["geometry"][loading_type])
 
     material_raw = _table(raw, "material")
     material_type = material_raw.pop("type", None)
     if material_type is None:
         raise SceneError("missing field material.type")
-    material = continuum_material(material_type, **material_raw)
-    fibers, network = parse_fiber_sections(model, raw)
-    if fibers is not None and material_type != "neo_hookean":
+    if model != "continuum" and material_type != "neo_hookean":
         raise SceneError(f"material.type must be 'neo_hookean' (the matrix term) for model {model!r}")
+    material = continuum_material(material_type, **material_raw)
+    missing = [f.name for f in dataclasses.fields(material) if f.name not in material_raw]
+    if missing:
+        raise SceneError(f"missing field(s) {', '.join(f'material.{m}' for m in missing)} for type "
+                         f"{material_type!r} (no default: physics is never guessed)")
+    fibers, network = parse_fiber_sections(model, raw)
 
     outputs = _build("output", Outputs, _table(raw, "output", required=False))
     sweep_raw = _table(raw, "sweep", required=False)

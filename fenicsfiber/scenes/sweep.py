@@ -1,4 +1,8 @@
-"""Thickness sweeps of a traction scene: per-thickness runs, u_inf/h_crit fit, paper table."""
+"""Thickness sweeps of a traction scene: per-thickness runs, u_inf/h_crit fit, paper table.
+
+The runs come from ``comparison.thickness_runs`` (a sweep is a comparison of one
+scene): finished thicknesses whose provenance matches are reused, not run again.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +11,9 @@ from mpi4py import MPI
 
 from fenicsfiber.analysis import paper
 from fenicsfiber.analysis.thickness import fit_saturation, normalised
+from fenicsfiber.io.run_folder import RunFolder
 from fenicsfiber.io.tables import format_table, write_csv, write_json
-from fenicsfiber.scenes.runner import run_traction
+from fenicsfiber.scenes.comparison import thickness_runs, thicknesses_of
 
 SUMMARY_KEYS = (
     "thickness_um", "fa_displacement_mean_um", "fa_displacement_sd_um",
@@ -19,10 +24,10 @@ SUMMARY_KEYS = (
 )
 
 
-def run_sweep(scene, thicknesses, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
-    if not scene.outputs.metrics:
-        raise ValueError("a sweep needs output.metrics = true")
-    runs = [run_traction(scene.with_thickness(h), comm, progress) for h in thicknesses]
+def run_sweep(scene, thicknesses=None, comm=MPI.COMM_WORLD, progress: bool = True, reuse: bool = True,
+              resume: bool = False) -> dict:
+    """``scene`` at each thickness (default: its [sweep]); writes ``<name>_sweep/``."""
+    runs = thickness_runs(scene, thicknesses_of(scene, thicknesses), comm, reuse, resume, progress)
     rows = [{k: run.get(k) for k in SUMMARY_KEYS} for run in runs]
     for row, k in zip(rows, normalised([r["effective_stiffness_kPa"] for r in rows])):
         row["effective_stiffness_normalised"] = float(k)
@@ -30,18 +35,18 @@ def run_sweep(scene, thicknesses, comm=MPI.COMM_WORLD, progress: bool = True) ->
     if len(rows) >= 2:
         summary["saturation_fit"] = fit_saturation([r["thickness_um"] for r in rows],
                                                    [r["top_displacement_max_um"] for r in rows])
-    if comm.rank == 0:
-        out = scene.output_dir / f"{scene.name}_sweep"
-        write_json(out / "sweep.json", summary)
-        write_csv(out / "sweep.csv", rows)
-        if scene.outputs.pictures:
-            from fenicsfiber.io.pictures import profile_picture
+    with RunFolder(scene.output_dir / f"{scene.name}_sweep", comm) as out:
+        if comm.rank == 0:
+            write_json(out / "sweep.json", summary)
+            write_csv(out / "sweep.csv", rows)
+            if scene.outputs.pictures:
+                from fenicsfiber.io.pictures import profile_picture
 
-            profile_picture({f"h = {r['thickness_um']:g} µm": tuple(np.array(run["top_surface_profile"]).T)
-                             for r, run in zip(rows, runs)},
-                            (scene.geometry.fa_start, scene.geometry.fa_end),
-                            out / "top_surface_displacement.png", f"{scene.name}: top-surface |u|")
-        print(sweep_table(summary))
+                profile_picture({f"h = {r['thickness_um']:g} µm": tuple(np.array(run["top_surface_profile"]).T)
+                                 for r, run in zip(rows, runs)},
+                                (scene.geometry.fa_start, scene.geometry.fa_end),
+                                out / "top_surface_displacement.png", f"{scene.name}: top-surface |u|")
+            print(sweep_table(summary))
     return summary
 
 

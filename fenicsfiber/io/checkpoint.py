@@ -1,0 +1,166 @@
+"""Checkpoints of a load-stepped run, to resume it on the same or another rank count.
+
+What a checkpoint holds is everything the next load step depends on: the converged
+displacement and the one before it (the step's extrapolated start), the load-path
+state (load factor, next increment, step history) and, for a ``RestartableMaterial``,
+its committed state per quadrature point (networks: node positions, dx/dF, tether
+choice).  Values are keyed so that they do not depend on the partition: a mesh node
+by its input (Gmsh) index, a quadrature point by the material's ``point_keys``.  Each
+rank writes its owned values to one ``.npz``; on restore every rank reads all of them
+and takes its own keys, ghosts included.
+
+The folder ``<run folder>.checkpoint`` is written as a whole (staged, then swapped in)
+and carries the scene fingerprint: a resume from a checkpoint of other physics or
+other code is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.io.run_folder import _replace, collective
+from fenicsfiber.io.tables import write_json
+from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
+from fenicsfiber.problem.protocols import RestartableMaterial
+
+FORMAT = 1
+
+
+def node_keys(V) -> np.ndarray:
+    """The input (Gmsh) index of the mesh node of each local dof block of a P1 space."""
+    domain = V.mesh
+    cells = V.dofmap.list
+    geometry = domain.geometry.dofmap
+    if cells.shape != geometry.shape:
+        raise ValueError("node keys need a P1 space on a first-order mesh")
+    keys = np.full(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts, -1, np.int64)
+    keys[cells.ravel()] = np.asarray(domain.geometry.input_global_indices, np.int64)[geometry.ravel()]
+    return keys
+
+
+def _save_keyed(path: Path, keys: np.ndarray, fields: dict) -> None:
+    arrays = {"keys": keys}
+    for name, (sizes, flat) in fields.items():
+        arrays[f"{name}.sizes"], arrays[f"{name}.values"] = np.asarray(sizes, np.int64), flat
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def _segments(starts: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Flat indices of the segments [starts[i], starts[i] + sizes[i]), in order."""
+    before = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    return np.repeat(np.asarray(starts, np.int64) - before, sizes) + np.arange(int(np.sum(sizes)))
+
+
+def _load_keyed(files, keys: np.ndarray) -> dict:
+    """name -> (sizes, flat values) for ``keys`` (in that order), from the files of all ranks."""
+    rows = np.full(len(keys), -1, np.int64)  # row in its file
+    source = np.full(len(keys), -1, np.int64)  # which file
+    data = [np.load(path) for path in files]
+    try:
+        names = [k[:-len(".sizes")] for k in data[0].files if k.endswith(".sizes")]
+        for i, d in enumerate(data):
+            saved = d["keys"]
+            if not len(saved):
+                continue
+            order = np.argsort(saved)
+            at = order[np.minimum(np.searchsorted(saved, keys, sorter=order), len(saved) - 1)]
+            hit = saved[at] == keys
+            rows[hit], source[hit] = at[hit], i
+        if (source < 0).any():
+            raise SceneError(f"the checkpoint lacks {int((source < 0).sum())} of this rank's {len(keys)} keys "
+                             "(made on another mesh?)")
+        out = {}
+        for name in names:
+            sizes = np.zeros(len(keys), np.int64)
+            chunks = []
+            for i, d in enumerate(data):
+                mine = np.nonzero(source == i)[0]
+                row_sizes = d[f"{name}.sizes"]
+                starts = np.concatenate([[0], np.cumsum(row_sizes)])[rows[mine]]
+                sizes[mine] = row_sizes[rows[mine]]
+                chunks.append((mine, d[f"{name}.values"][_segments(starts, sizes[mine])]))
+            flat = np.empty(int(sizes.sum()), chunks[0][1].dtype)
+            offsets = np.concatenate([[0], np.cumsum(sizes)])
+            for mine, values in chunks:
+                flat[_segments(offsets[mine], sizes[mine])] = values
+            out[name] = (sizes, flat)
+        return out
+    finally:
+        for d in data:
+            d.close()
+
+
+class Checkpoint:
+    """The checkpoint folder of one run (``run_folder.checkpoint``)."""
+
+    def __init__(self, run_folder: Path, fingerprint: str, comm):
+        self.path = Path(run_folder).with_name(Path(run_folder).name + ".checkpoint")
+        self.fingerprint, self.comm = fingerprint, comm
+
+    @property
+    def exists(self) -> bool:
+        return self.comm.bcast((self.path / "checkpoint.json").exists() if self.comm.rank == 0 else None, root=0)
+
+    def save(self, problem, path: LoadPath, steps: int) -> None:
+        """Collective: the state after the last converged step of ``path``."""
+        comm, V = self.comm, problem.V
+        staging = self.path.with_name(self.path.name + ".partial")
+
+        def stage():
+            shutil.rmtree(staging, ignore_errors=True)
+            staging.mkdir(parents=True)
+
+        collective(comm, stage)
+        owned = V.dofmap.index_map.size_local
+        keys = node_keys(V)[:owned]
+        bs = V.dofmap.index_map_bs
+        u_fields = {"u": (np.full(owned, bs), problem.u.x.array[:owned * bs].copy())}
+        if path.u_previous is not None:
+            u_fields["u_previous"] = (np.full(owned, bs), path.u_previous[:owned * bs].copy())
+        material, counters = problem.material, None
+        _save_keyed(staging / f"nodes.{comm.rank}.npz", keys, u_fields)
+        if isinstance(material, RestartableMaterial):
+            fields, counters = material.committed_state()
+            _save_keyed(staging / f"points.{comm.rank}.npz", material.point_keys, fields)
+        comm.barrier()
+        meta = {"format": FORMAT, "scene_fingerprint": self.fingerprint, "ranks": comm.size, "steps": steps,
+                "load": path.load, "increment": path.increment, "previous_increment": path.previous_increment,
+                "has_previous": path.u_previous is not None,
+                "history": [dataclasses.asdict(r) for r in path.history], "material_counters": counters}
+
+        def commit():
+            write_json(staging / "checkpoint.json", meta)  # last: a folder without it is incomplete
+            _replace(staging, self.path)
+
+        collective(comm, commit)
+
+    def load(self, problem) -> LoadPath:
+        """Restore ``problem`` (u, material) and return the load path to continue.
+        Collective; SceneError if the checkpoint was made by other physics or code."""
+        meta = self.comm.bcast(json.loads((self.path / "checkpoint.json").read_text())
+                               if self.comm.rank == 0 else None, root=0)
+        if meta.get("format") != FORMAT or meta.get("scene_fingerprint") != self.fingerprint:
+            raise SceneError(f"the checkpoint {self.path} was made by another scene or code version "
+                             f"(fingerprint {meta.get('scene_fingerprint')}, this run {self.fingerprint}); "
+                             "run without --resume to start again")
+        V, ranks = problem.V, meta["ranks"]
+        values = _load_keyed([self.path / f"nodes.{r}.npz" for r in range(ranks)], node_keys(V))
+        problem.u.x.array[:] = values["u"][1]
+        material = problem.material
+        if isinstance(material, RestartableMaterial):
+            fields = _load_keyed([self.path / f"points.{r}.npz" for r in range(ranks)], material.point_keys)
+            material.restore_committed(fields, meta["material_counters"])
+        return LoadPath(load=meta["load"], increment=meta["increment"],
+                        previous_increment=meta["previous_increment"],
+                        u_previous=values["u_previous"][1] if meta["has_previous"] else None,
+                        history=[LoadStepResult(**r) for r in meta["history"]])
+
+    def remove(self) -> None:
+        collective(self.comm, shutil.rmtree, self.path, True)

@@ -73,7 +73,7 @@ def test_bad_geometry_names_field(field, value):
 
 def test_write_msh(tmp_path):
     if MPI.COMM_WORLD.rank != 0:
-        return
+        pytest.skip("one rank writes the file / starts the child process")
     path = write_gel_msh(GelGeometry(thickness=5.0, fine_size=1.5, coarse_size=6.0), tmp_path / "gel.msh")
     text = path.read_text()
     assert "$Elements" in text and '"top"' in text

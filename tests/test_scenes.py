@@ -145,7 +145,7 @@ run_scene(scene, MPI.COMM_SELF, progress=False)
 print(sorted(m for m in ("pyvista", "vtk", "matplotlib", "fenicsfiber.networks") if m in sys.modules))
 """
     if MPI.COMM_WORLD.rank != 0:
-        return
+        pytest.skip("one rank writes the file / starts the child process")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
                           env=clean_env(), cwd=REPO)
     assert done.returncode == 0, done.stderr
@@ -174,3 +174,46 @@ def test_metrics_record_what_produced_them(shared_tmp):
             assert saved["scene_fingerprint"] == scene.fingerprint and saved["ranks"] == MPI.COMM_WORLD.size
             assert saved["scene_resolved"]["material"]["C10"] == 0.13 and saved["scene_resolved"]["loading"]["steps"] == 3
             assert len(saved["code_version"]["sources"]) == 16 and saved["command_line"]
+
+
+@pytest.mark.parametrize("path, section, field", [
+    (SWEEP, "material", "C10"), (SWEEP, "material", "nu"), (SWEEP, "loading", "total_force"),
+    (SWEEP, "geometry", "thickness"), (SHEAR, "loading", "max_shear_strain"),
+])
+def test_physics_fields_have_no_silent_default(path, section, field):
+    """A scene without C10, the FA force or the thickness was run with the paper's values."""
+    data = raw(path)
+    del data[section][field]
+    with pytest.raises(SceneError, match=rf"missing field\(s\) .*{section}\.{field}"):
+        parse_scene(data)
+
+
+@pytest.mark.parametrize("name", ["../escaped", "a/b", "/abs", ".hidden", "", "-x", "a b"])
+def test_scene_name_must_be_a_folder_name(name):
+    """A scene named ../escaped wrote outside the output directory."""
+    with pytest.raises(SceneError, match="name must be a folder name"):
+        parse_scene(raw(), {"name": name})
+
+
+def test_set_into_a_value_is_an_error_not_a_traceback():
+    with pytest.raises(SceneError, match="geometry.thickness is a value"):
+        parse_scene(raw(), {"geometry.thickness.x": 1})
+
+
+def test_sweep_checks_every_thickness_before_the_first_run(shared_tmp):
+    """`sweep --thickness 10 -5` ran (and replaced) h = 10 before rejecting -5; 10 and
+    10.0000001 wrote into one folder; a shear scene or output.metrics = false gave
+    tracebacks."""
+    from fenicsfiber.scenes.sweep import run_sweep
+
+    scene = load_scene(SWEEP, {**FAST, "output.directory": str(shared_tmp)})
+    with pytest.raises(SceneError, match="thickness must be > 0"):
+        run_sweep(scene, [10.0, -5.0], progress=False)
+    with pytest.raises(SceneError, match="map to one result folder 'continuum_h10'"):
+        run_sweep(scene, [10.0, 10.0000001], progress=False)
+    with pytest.raises(SceneError, match="output.metrics = true"):
+        run_sweep(load_scene(SWEEP, {**FAST, "output.directory": str(shared_tmp), "output.metrics": False}),
+                  [10.0], progress=False)
+    with pytest.raises(SceneError, match="focal_adhesion"):
+        run_sweep(load_scene(SHEAR, {"output.directory": str(shared_tmp)}), [10.0], progress=False)
+    assert not any(shared_tmp.iterdir())  # nothing was run or written

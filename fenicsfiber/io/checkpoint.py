@@ -36,7 +36,7 @@ def node_keys(V) -> np.ndarray:
     """The input (Gmsh) index of the mesh node of each local dof block of a P1 space."""
     domain = V.mesh
     cells = V.dofmap.list
-    geometry = domain.geometry.dofmap
+    geometry = domain.geometry.dofmaps[0]
     if cells.shape != geometry.shape:
         raise ValueError("node keys need a P1 space on a first-order mesh")
     keys = np.full(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts, -1, np.int64)

@@ -125,9 +125,15 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
             cache["value"] = microstructure_metrics(gel, material, material.deformation_gradient())
         return cache["value"]
 
+    # Collective clean-up (closing the XDMF file, destroying PETSc objects) only where every
+    # rank is known to be here: after the solve, or after a non-convergence (which every rank
+    # sees at once); after any other error (Ctrl-C reaches the ranks at different points)
+    # it would wait for ever for a rank that is elsewhere.
     try:
         history = solve_load_path(problem, loading.steps, loading.max_cutbacks, on_step, path=path)
     except ConvergenceError as err:
+        if writer is not None:
+            writer.close()  # the fields up to the last converged step
         force = loading.total_force
         err = ConvergenceError(f"{err} (cell force reached: {err.last_converged_load * force:.4g} of {force:.4g} nN)",
                                err.last_converged_load)
@@ -138,8 +144,8 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
         raise err from None
     finally:
         bar.close()
-        if writer is not None:
-            writer.close()
+    if writer is not None:
+        writer.close()
     solve_time = time.perf_counter() - start
 
     metrics = {"scene": scene.name, "model": scene.model, "scene_fingerprint": scene.fingerprint, "converged": True,
@@ -227,7 +233,7 @@ def _shear(scene, comm, progress, out) -> dict:
         solve_load_path(problem, scene.loading.steps, scene.loading.max_cutbacks, on_step)
     finally:
         bar.close()
-        problem.destroy()
+    problem.destroy()  # collective: not after an error that may have reached one rank only
     gamma, tau = np.array(curve).T
     result = {"scene": scene.name, "shear_strain": gamma.tolist(), "shear_stress_Pa": tau.tolist()}
     if comm.rank == 0 and out is not None:

@@ -123,6 +123,10 @@ def test_growth_traction_demo_small(shared_tmp):
     # one network evaluation per residual: each solve's first one plus one per Newton iteration
     assert metrics["network_evaluations"] >= metrics["newton_iterations"] + metrics["load_steps"]
     assert (0 < metrics["time_network_kernel_s"] < metrics["time_stress_update_s"] < metrics["wall_time_s"])
+    # slowest / mean rank: 1 on one rank, between 1 and the rank count on several
+    size = MPI.COMM_WORLD.size
+    for key in ("network_kernel_imbalance", "network_points_imbalance"):
+        assert (metrics[key] == 1.0) if size == 1 else (1.0 <= metrics[key] <= size), key
 
 
 def test_generator_and_solver_defaults_are_part_of_the_fingerprint(monkeypatch):
@@ -149,3 +153,20 @@ def test_volumetric_rule_defaults_per_model_and_locking_is_refused():
     with pytest.raises(SceneError, match="material.nu = 0.4999 >= 0.499"):
         load_scene(GROWTH_DEMO, {"material.nu": 0.4999})
     assert load_scene(GROWTH_DEMO, {"material.nu": 0.4999, "solver.volumetric_integration": "reduced"})
+
+
+def test_library_cache_key_includes_the_generator_code(monkeypatch, network_cache):
+    """The library cache key had no code version: an edited generator reused old networks."""
+    from fenicsfiber.scenes import fiber_model
+
+    spec = load_scene(DELAUNAY_DEMO, {"network.count": 2, "network.seed": 77}).network
+    pattern = "delaunay-*.npz"
+    before = set(MPI.COMM_WORLD.bcast(sorted(p.name for p in (network_cache / "networks").glob(pattern))
+                                      if (network_cache / "networks").exists() else []))
+    fiber_model.cached_library("delaunay", spec, MPI.COMM_WORLD)
+    fiber_model.cached_library("delaunay", spec, MPI.COMM_WORLD)  # cached: no new file
+    monkeypatch.setattr(fiber_model, "source_digest", lambda files: "edited generator")
+    fiber_model.cached_library("delaunay", spec, MPI.COMM_WORLD)
+    MPI.COMM_WORLD.barrier()
+    after = set(p.name for p in (network_cache / "networks").glob(pattern))
+    assert len(after - before) == 2

@@ -179,6 +179,22 @@ def test_commit_and_rollback(library):
     assert np.array_equal(model.x, saved)
 
 
+def test_committed_state_moves_to_a_fresh_model(library):
+    """What a checkpoint saves is all the state there is: a fresh model given the
+    committed fields answers the next F exactly as the original does."""
+    kind, lib = library
+    original = NetworkModel(lib, params(kind), [0, 1, 2, 1])
+    ramp(original, shear(0.2), steps=4, tangent=False, strict=False)
+    fresh = NetworkModel(lib, params(kind), [0, 1, 2, 1])
+    fresh.restore_fields(original.committed_fields())
+    F = np.tile(shear(0.25), (4, 1, 1))
+    (tau_a, _, dtau_a, _), (tau_b, _, dtau_b, _) = (m.evaluate(F, tangent=True, raise_on_failure=False)
+                                                    for m in (original, fresh))
+    assert np.array_equal(tau_a, tau_b, equal_nan=True) and np.array_equal(dtau_a, dtau_b, equal_nan=True)
+    with pytest.raises(ValueError, match="does not fit these networks"):  # (the fingerprint guards the placement)
+        NetworkModel(lib, params(kind), [0, 1, 2]).restore_fields(original.committed_fields())
+
+
 def test_failed_network_is_reported_never_used(library):
     kind, lib = library
     model = NetworkModel(lib, params(kind), np.arange(3), SolverOptions(max_iterations=1, predictor=False))

@@ -140,12 +140,15 @@ class NetworkStress:
     def solver_summary(self) -> dict:
         """Over the committed steps (all ranks): the largest fraction of networks that
         were equilibrated only with the fallback tether, and that fraction at the last step;
-        the number of network evaluations (one per Newton iterate) and the seconds spent."""
+        the number of network evaluations (one per Newton iterate), the seconds spent
+        (slowest rank) and the per-rank balance (max / mean of kernel time and of points)."""
         comm = self.domain.comm
         counts = comm.allreduce(np.array(self._regularised or [0], np.int64), op=MPI.SUM)
         points = comm.allreduce(self.model.points, op=MPI.SUM)
-        seconds = np.zeros(3)
+        seconds, total = np.zeros(3), np.zeros(3)
         comm.Allreduce(self._seconds, seconds, op=MPI.MAX)
+        comm.Allreduce(self._seconds, total, op=MPI.SUM)
+        mean_kernel = total[1] / comm.size
         return {"networks_regularised_max_fraction": float(counts.max() / max(points, 1)),
                 "networks_regularised_last_fraction": float(counts[-1] / max(points, 1)),
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
@@ -154,7 +157,11 @@ class NetworkStress:
                 "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
                 "time_deformation_gradient_s": float(seconds[0]),
                 "time_network_kernel_s": float(seconds[1]),
-                "time_stress_update_s": float(seconds[2])}
+                "time_stress_update_s": float(seconds[2]),
+                # ranks owning the FA cells solve the hardest networks: slowest / mean rank
+                "network_kernel_imbalance": float(seconds[1] / mean_kernel) if mean_kernel > 0 else 1.0,
+                "network_points_imbalance": float(comm.allreduce(self.model.points, op=MPI.MAX) * comm.size
+                                                  / max(points, 1))}
 
     def rollback(self) -> None:
         self.model.rollback()

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.io.run_folder import _replace, collective
+from fenicsfiber.io.run_folder import replace_folder, collective
 from fenicsfiber.io.tables import write_json
 from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
 from fenicsfiber.problem.protocols import RestartableMaterial
@@ -137,7 +137,7 @@ class Checkpoint:
 
         def commit():
             write_json(staging / "checkpoint.json", meta)  # last: a folder without it is incomplete
-            _replace(staging, self.path)
+            replace_folder(staging, self.path)
 
         collective(comm, commit)
 

@@ -51,7 +51,7 @@ def check_distinct_folders(name: str, thicknesses) -> None:
         seen[folder] = h
 
 
-def _replace(src: Path, dst: Path) -> None:
+def replace_folder(src: Path, dst: Path) -> None:
     """Move ``src`` to ``dst``, the old ``dst`` out of the way first (two renames; an old
     ``dst`` is deleted only once ``src`` is in place)."""
     old = dst.with_name(dst.name + ".replaced")
@@ -88,7 +88,7 @@ class RunFolder:
 
             def commit():
                 shutil.rmtree(self.failed, ignore_errors=True)
-                _replace(self.path, self.final)
+                replace_folder(self.path, self.final)
 
             collective(self.comm, commit)
             return False
@@ -98,7 +98,7 @@ class RunFolder:
                 status = self.path / "status.json"
                 if not status.exists():
                     write_json(status, {"converged": False, "message": f"{kind.__name__}: {error}"})
-                _replace(self.path, self.failed)
+                replace_folder(self.path, self.failed)
             except OSError:
                 pass  # the original error is what the user must see
         return False

@@ -36,7 +36,7 @@ COLUMNS = (
     ("paper", lambda m, h: paper.at_thickness(paper.DELTA_ALPHA_TOP, m, h)),
     ("depth da>0.1", "depth_delta_alpha_above_threshold_um"),
     ("paper", lambda m, h: paper.at_thickness(paper.DEPTH_DELTA_ALPHA, m, h)),
-    ("time s", "wall_time_s"),
+    ("time s", "wall_time_s"), ("kernel max/mean", "network_kernel_imbalance"),
 )
 
 

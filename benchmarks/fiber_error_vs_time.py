@@ -13,8 +13,10 @@ marks it.
     NUMBA_NUM_THREADS=1 .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/fiber_error_vs_time.py \\
         --model delaunay --thickness 10 [--knobs steps mesh] [--quick]
 
-Runs are saved under --work (default /tmp/fenicsfiber-benchmark) with their
-fingerprints, so a killed study reruns only what is missing.  Writes
+Runs are saved under --work (default /tmp/fenicsfiber-benchmark) in folders named by
+their physics fingerprint, so a killed study reruns only what is missing and the same
+physics under two knobs (library 50, seeds' default, steps 55) runs once.  A setting
+that fails is recorded as failed; each knob's reference is its tightest converged value.  Writes
 benchmarks/fiber_error_vs_time_<model>_h<h>.json and .png.  ``--quick`` is a smoke
 version (coarse mesh, few networks) for checking the script, not for its numbers.
 """
@@ -28,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.scenes import load_scene
 from fenicsfiber.scenes.runner import saved_or_run
@@ -48,7 +51,7 @@ def knobs(model: str) -> dict:
         "mesh": [(f"{s:g}", {"geometry.fine_size": s}) for s in (1.5, 1.0, 0.6, 0.4)],
         "library": [(str(n), {"network.count": n}) for n in (10, 25, 50, 100)],
         "network_tol": network_tolerance,
-        "macro_tol": [(f"{t:g}", {"solver.petsc_options.snes_rtol": t}) for t in (1e-3, 1e-4, 1e-6, 1e-8)],
+        "macro_tol": [(f"{t:g}", {"solver.petsc_options.snes_rtol": t}) for t in (1e-3, 1e-4, 1e-6, 1e-8, 1e-10)],
     }
 
 
@@ -62,8 +65,17 @@ def run(model, thickness, name, overrides, work, quick, comm):
     scene_file = REPO / "demos" / f"{model}_traction.toml"
     base = {"geometry.thickness": thickness, "output.xdmf": False, "output.pictures": False,
             "output.checkpoint_every": 0, "output.directory": str(work), **(QUICK if quick else {})}
-    scene = load_scene(scene_file, {**base, **overrides, "name": f"{model}_{name}"})
-    m = saved_or_run(scene, comm, reuse=True, progress=False)
+    # the run folder is named by the physics, so that the same run under two names (the
+    # library knob's 50, the seeds' default, the steps knob's 55) is run once
+    physics = load_scene(scene_file, {**base, **overrides, "name": "case"}).fingerprint
+    scene = load_scene(scene_file, {**base, **overrides, "name": f"{model}_{physics}"})
+    try:
+        m = saved_or_run(scene, comm, reuse=True, progress=False)
+    except ConvergenceError as err:  # a setting that fails is a result too
+        if comm.rank == 0:
+            print(f"  {name:24s} failed: {str(err)[:160]}", flush=True)
+        return {"case": name, "overrides": overrides, "failed": str(err), "wall_time_s": None,
+                "newton_iterations": None, **{short: None for short in METRICS}}
     record = {"case": name, "overrides": overrides, "wall_time_s": m["wall_time_s"], "cells": m["cells"],
               "newton_iterations": m["newton_iterations"], "load_steps": m["load_steps"],
               "network_evaluations": m.get("network_evaluations"),
@@ -85,6 +97,8 @@ def main():
     parser.add_argument("--model", choices=["delaunay", "growth"], default="delaunay")
     parser.add_argument("--thickness", type=float, default=10.0)
     parser.add_argument("--knobs", nargs="+", default=None, help="default: all, then the seeds")
+    parser.add_argument("--values", nargs="+", default=None,
+                        help="only these values (labels, e.g. --knobs steps --values 1 5 55); the last is the reference")
     parser.add_argument("--no-seeds", action="store_true", help="skip the statistical floor")
     parser.add_argument("--quick", action="store_true", help="coarse smoke version (numbers not meaningful)")
     parser.add_argument("--work", default="/tmp/fenicsfiber-benchmark")
@@ -99,13 +113,15 @@ def main():
     for knob in args.knobs or list(chosen):
         if comm.rank == 0:
             print(f"{knob}:", flush=True)
-        values = chosen[knob]
+        values = [v for v in chosen[knob] if args.values is None or v[0] in args.values]
         if args.quick and knob == "mesh":
             values = [(label, {**o, "geometry.coarse_size": 8.0}) for label, o in values]
         records = [run(args.model, args.thickness, f"{knob}_{label}", o, work, args.quick, comm)
                    for label, o in values]
+        reference = next(r for r in reversed(records) if "failed" not in r)  # the tightest that converged
         for r in records:
-            r.update({f"error_{k}": error(r[k], records[-1][k]) for k in METRICS})
+            r.update({f"error_{k}": error(r[k], reference[k]) for k in METRICS})
+            r["reference"] = reference["case"]
         study["knobs"][knob] = records
         _write(study, out, comm)
     if not args.no_seeds:
@@ -139,8 +155,8 @@ def table(study) -> str:
                 e = r[f"error_{k}"]
                 below = floor.get(k) is not None and e is not None and e < floor[k]
                 errors.append(None if e is None else f"{e:.2e}" + ("*" if below else ""))
-            rows.append([knob, r["case"].split("_", 1)[1] if "_" in r["case"] else r["case"], r["wall_time_s"],
-                         r["newton_iterations"], *errors])
+            value = r["case"][len(knob) + 1:] + (" (failed)" if "failed" in r else "")
+            rows.append([knob, value, r["wall_time_s"], r["newton_iterations"], *errors])
     text = format_table(["knob", "value", "time s", "Newton", *(f"err {k}" for k in METRICS)], rows)
     if floor:
         text += "\nstatistical floor (SD/mean over 3 placement and 3 library seeds): " + ", ".join(
@@ -157,7 +173,7 @@ def picture(study, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, metric in zip(axes, ("u_FA", "s1_FA")):
         for knob, records in study["knobs"].items():
-            pts = [(r["wall_time_s"], r[f"error_{metric}"]) for r in records[:-1] if r[f"error_{metric}"]]
+            pts = [(r["wall_time_s"], r[f"error_{metric}"]) for r in records if r[f"error_{metric}"]]
             if pts:
                 ax.loglog(*zip(*pts), "o-", label=knob)
         if study.get("floor", {}).get(metric):

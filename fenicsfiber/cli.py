@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import time
 import tomllib
 
 from fenicsfiber.errors import ConvergenceError, SceneError
@@ -76,6 +77,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="a generator parameter, e.g. --set boundary=clip (stats prints those used)")
     stats = networks.add_parser("stats", help="print a library's statistics beside the paper's")
     stats.add_argument("library")
+    networks.add_parser("compile", help="compile the network kernels into numba's cache (once, before an MPI "
+                                         "job: else every rank compiles them, about a minute each)")
     return parser
 
 
@@ -125,6 +128,17 @@ def main(argv=None) -> int:
         interrupted.append(signum)
         raise KeyboardInterrupt
 
+    from fenicsfiber.environment import check_dolfinx
+
+    try:
+        check_dolfinx()
+    except ImportError as err:
+        print(f"fenicsfiber: {err}", file=sys.stderr)
+        return 2
+    from mpi4py import MPI
+
+    global _fail_comm
+    _fail_comm = MPI.COMM_WORLD.Dup()  # its Ibarrier never matches a collective of the run
     previous = signal.signal(signal.SIGINT, on_interrupt)
     try:
         _run(args)
@@ -149,16 +163,29 @@ def main(argv=None) -> int:
     return 0
 
 
+#: Seconds the ranks wait for each other at a failure before the job is aborted.
+FAIL_WAIT_S = 5.0
+_fail_comm = None  # a communicator of its own for the failure handshake (set in main)
+
+
 def _fail(message: str, code: int) -> int:
-    """Print the message and end: under MPI every rank at once (an error on one rank
-    would leave the others waiting in a collective call for ever)."""
+    """Print the message and end every rank.  When every rank failed (a collective error:
+    bad input, no convergence, Ctrl-C) they meet within FAIL_WAIT_S and exit normally
+    with the code, so that every message reaches the terminal; when one rank failed
+    alone (the others wait in a collective call for ever) the job is aborted."""
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
     print(f"fenicsfiber: {message}" + (f" (rank {comm.rank})" if comm.size > 1 else ""), file=sys.stderr, flush=True)
     if comm.size > 1:
         sys.stdout.flush()
-        comm.Abort(code)
+        if _fail_comm is None:
+            comm.Abort(code)
+        request, deadline = _fail_comm.Ibarrier(), time.monotonic() + FAIL_WAIT_S
+        while not request.Test():
+            if time.monotonic() > deadline:
+                comm.Abort(code)
+            time.sleep(0.01)
     return code
 
 
@@ -166,7 +193,11 @@ def _networks(args) -> int:
     from fenicsfiber.networks.library import generate_library, library_statistics, statistics_table
 
     try:
-        if args.action == "generate":
+        if args.action == "compile":
+            from fenicsfiber.networks.model import compile_kernels
+
+            print(f"network kernels compiled into {compile_kernels()}")
+        elif args.action == "generate":
             print(generate_library(args.type, args.count, args.seed, args.output, **_overrides(args.set)))
         else:
             stats, meta = library_statistics(args.library)

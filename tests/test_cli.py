@@ -3,6 +3,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from mpi4py import MPI
@@ -227,3 +228,13 @@ def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
     done = run_cli(*args, "--resume", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert json.loads((tmp_path / "continuum_h10" / "metrics.json").read_text())["resumed_from_load_factor"] > 0
+
+
+def test_networks_compile_fills_the_kernel_cache(tmp_path):
+    """Compiled once before an MPI job, the kernels are read by every rank, not compiled by each."""
+    only_rank_zero()
+    done = run_cli("networks", "compile", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    cache = done.stdout.strip().rsplit(" ", 1)[-1]
+    assert cache and any(p.name.startswith("batch.evaluate_batch") and p.suffix == ".nbi"
+                         for p in Path(cache).rglob("*"))

@@ -217,3 +217,18 @@ def test_sweep_checks_every_thickness_before_the_first_run(shared_tmp):
     with pytest.raises(SceneError, match="focal_adhesion"):
         run_sweep(load_scene(SHEAR, {"output.directory": str(shared_tmp)}), [10.0], progress=False)
     assert not any(shared_tmp.iterdir())  # nothing was run or written
+
+
+@pytest.mark.parametrize("scene_file, extra", [
+    (SWEEP, {}),
+    (REPO / "demos" / "delaunay_traction.toml", {"network.count": 4, "geometry.thickness": 5.0}),
+])
+def test_iterative_solver_with_multigrid_gives_the_direct_answer(shared_tmp, scene_file, extra):
+    """GMRES + GAMG (rigid-body near-null space) through [solver.petsc_options] against MUMPS LU."""
+    common = {**FAST, **extra, "output.directory": str(shared_tmp), "output.xdmf": False, "output.pictures": False}
+    direct = run_traction(load_scene(scene_file, {**common, "name": "direct"}), progress=False)
+    krylov = run_traction(load_scene(scene_file, {
+        **common, "name": "krylov", "solver.petsc_options.ksp_type": "gmres", "solver.petsc_options.pc_type": "gamg",
+        "solver.petsc_options.ksp_rtol": 1e-12, "solver.petsc_options.ksp_max_it": 500}), progress=False)
+    for key in ("fa_displacement_mean_um", "fa_principal_stress_gauss_mean_Pa", "top_displacement_max_um"):
+        assert abs(krylov[key] - direct[key]) <= 1e-8 * abs(direct[key]), key

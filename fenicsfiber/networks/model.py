@@ -16,6 +16,7 @@ import dataclasses
 import numpy as np
 
 from fenicsfiber.networks.fiber_law import FiberParameters
+from fenicsfiber.networks.network import Network
 from fenicsfiber.networks.symbolic import analyse
 
 
@@ -238,3 +239,17 @@ def deformed_positions(model: NetworkModel, point: int, F) -> np.ndarray:
     interior = dofs >= 0
     pos[interior] = x[dofs[interior][:, None] + np.arange(3)]
     return pos
+
+
+def compile_kernels() -> str:
+    """Compile (or load) the batch kernel with and without tangent, on a one-fiber
+    network; returns numba's cache folder, where every later process finds them."""
+    import os
+
+    network = Network(np.array([[-0.5, 0.0, 0.0], [0.0, 0.1, 0.0], [0.5, 0.0, 0.0]]), np.array([[0, 1], [1, 2]]),
+                      np.array([True, False, True]))
+    model = NetworkModel(CompiledLibrary([network]), FiberParameters(1.0, 1.0, 0.01, 0.05), [0])
+    F = np.array([[[1.01, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])
+    for tangent in (False, True):
+        model.evaluate(F, tangent=tangent, raise_on_failure=False)
+    return os.environ.get("NUMBA_CACHE_DIR", "")

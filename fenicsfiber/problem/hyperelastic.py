@@ -89,6 +89,27 @@ def check_locking(volumetric_integration: str, nu: float, field: str = "material
                          f"or {field} < {LOCKING_NU}")
 
 
+def rigid_body_modes(V) -> PETSc.NullSpace:
+    """The six rigid-body motions of a P1 vector space (3 translations, 3 rotations),
+    orthonormalised: the near-null space an algebraic multigrid preconditioner needs
+    to coarsen elasticity well (with ``pc_type = gamg``)."""
+    from dolfinx import la
+
+    owned = V.dofmap.index_map.size_local
+    x = V.tabulate_dof_coordinates()[:owned]
+    modes = [la.vector(V.dofmap.index_map, V.dofmap.index_map_bs) for _ in range(6)]
+    for mode in modes:
+        mode.array[:] = 0.0
+    for i in range(3):
+        modes[i].array[:3 * owned].reshape(-1, 3)[:, i] = 1.0
+    for k, (i, j) in enumerate(((0, 1), (1, 2), (2, 0))):  # rotation in the (i, j) plane
+        rotation = modes[3 + k].array[:3 * owned].reshape(-1, 3)
+        rotation[:, i], rotation[:, j] = -x[:, j], x[:, i]
+    la.orthonormalize(modes)
+    vectors = [PETSc.Vec().createWithArray(m.array[:3 * owned].copy(), bsize=3, comm=V.mesh.comm) for m in modes]
+    return PETSc.NullSpace().create(vectors=vectors, comm=V.mesh.comm)
+
+
 class HyperelasticProblem:
     """One displacement field u (µm) on a hexahedral mesh with a material given by one of
     the protocols of ``fenicsfiber.problem.protocols``.
@@ -177,6 +198,8 @@ class HyperelasticProblem:
         self._b = fem_petsc.create_vector(self.V)
         self._x = fem_petsc.create_vector(self.V)
         self._A = fem_petsc.create_matrix(self.jacobian_form)
+        self._near_null_space = rigid_body_modes(self.V)
+        self._A.setNearNullSpace(self._near_null_space)  # for algebraic multigrid (GAMG); LU ignores it
         self._snes = self._create_snes()
 
     # --- SNES --------------------------------------------------------------
@@ -344,5 +367,5 @@ class HyperelasticProblem:
         return tuple(ufl.diff(W, self.F) * self.F.T / J for W in (self.energy_full, self.energy_reduced))
 
     def destroy(self):
-        for obj in (self._snes, self._A, self._b, self._x, self._f_ext):
+        for obj in (self._snes, self._A, self._b, self._x, self._f_ext, self._near_null_space):
             obj.destroy()

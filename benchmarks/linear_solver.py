@@ -1,4 +1,4 @@
-"""Linear-solve time of MUMPS LU against GMRES + GAMG (rigid-body near-null space) as the
+"""Linear-solve time of MUMPS LU against GMRES + GAMG ("gmres-gamg") (rigid-body near-null space) as the
 continuum gel mesh is refined.
 
 For each refinement (the element sizes divided by 1, 2, 4, …) one load step of the
@@ -28,7 +28,7 @@ from fenicsfiber.scenes.runner import run_traction
 REPO = Path(__file__).resolve().parents[1]
 SOLVERS = {
     "mumps": {},
-    "gmres+gamg": {"ksp_type": "gmres", "pc_type": "gamg", "ksp_rtol": 1e-10, "ksp_max_it": 1000},
+    "gmres-gamg": {"ksp_type": "gmres", "pc_type": "gamg", "ksp_rtol": 1e-10, "ksp_max_it": 1000},
 }
 
 

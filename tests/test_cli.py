@@ -238,3 +238,22 @@ def test_networks_compile_fills_the_kernel_cache(tmp_path):
     cache = done.stdout.strip().rsplit(" ", 1)[-1]
     assert cache and any(p.name.startswith("batch.evaluate_batch") and p.suffix == ".nbi"
                          for p in Path(cache).rglob("*"))
+
+
+def test_a_failure_on_one_rank_alone_ends_the_job(tmp_path):
+    """Rank 1 fails while rank 0 waits in a collective call: the job is aborted (after
+    the handshake's wait) with the code and the message, instead of hanging."""
+    only_serial()
+    script = tmp_path / "one_rank_fails.py"
+    script.write_text(
+        "from mpi4py import MPI\n"
+        "from fenicsfiber import cli\n"
+        "cli._fail_comm = MPI.COMM_WORLD.Dup()\n"
+        "if MPI.COMM_WORLD.rank == 1:\n"
+        "    cli._fail('only rank 1 failed', 3)\n"
+        "MPI.COMM_WORLD.Barrier()  # rank 0 waits here for ever unless the job is aborted\n")
+    start = time.monotonic()
+    done = subprocess.run([str(REPO / ".venv" / "bin" / "mpirun"), "-n", "2", sys.executable, str(script)],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path, env=clean_env())
+    assert done.returncode == 3 and "only rank 1 failed (rank 1)" in done.stderr, done.stderr
+    assert time.monotonic() - start < 60

@@ -143,13 +143,13 @@ class NetworkStress:
         the number of network evaluations (one per Newton iterate), the seconds spent
         (slowest rank) and the per-rank balance (max / mean of kernel time and of points)."""
         comm = self.domain.comm
-        counts = comm.allreduce(np.array(self._regularised or [0], np.int64), op=MPI.SUM)
+        counts = self._regularised_over_ranks() or [0]
         points = comm.allreduce(self.model.points, op=MPI.SUM)
         seconds, total = np.zeros(3), np.zeros(3)
         comm.Allreduce(self._seconds, seconds, op=MPI.MAX)
         comm.Allreduce(self._seconds, total, op=MPI.SUM)
         mean_kernel = total[1] / comm.size
-        return {"networks_regularised_max_fraction": float(counts.max() / max(points, 1)),
+        return {"networks_regularised_max_fraction": float(max(counts) / max(points, 1)),
                 "networks_regularised_last_fraction": float(counts[-1] / max(points, 1)),
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
                 # assembly, the linear solves and output)
@@ -167,11 +167,17 @@ class NetworkStress:
         self.model.rollback()
         self._evaluated_F = None  # the trial state is gone
 
+    def _regularised_over_ranks(self) -> list[int]:
+        """Per committed step, the networks equilibrated only with the fallback tether,
+        summed over the ranks (collective)."""
+        if not self._regularised:  # the same on every rank: commits are collective
+            return []
+        return self.domain.comm.allreduce(np.array(self._regularised, np.int64), op=MPI.SUM).tolist()
+
     # --- RestartableMaterial -------------------------------------------------
     def committed_state(self):
         comm = self.domain.comm
-        counters = {"regularised": comm.allreduce(np.array(self._regularised or [0], np.int64), op=MPI.SUM).tolist()
-                    if self._regularised else [],
+        counters = {"regularised": self._regularised_over_ranks(),
                     "saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
                     "evaluations": self.evaluations}
         return self.model.committed_fields(), counters

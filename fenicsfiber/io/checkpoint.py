@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.io.run_folder import replace_folder, collective
+from fenicsfiber.io.run_folder import RunFolder, collective
 from fenicsfiber.io.tables import write_json
 from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
 from fenicsfiber.problem.protocols import RestartableMaterial
@@ -110,14 +110,11 @@ class Checkpoint:
 
     def save(self, problem, path: LoadPath, steps: int) -> None:
         """Collective: the state after the last converged step of ``path``."""
+        with RunFolder(self.path, self.comm, keep_failed=False) as staging:
+            self._write(staging, problem, path, steps)
+
+    def _write(self, staging: Path, problem, path: LoadPath, steps: int) -> None:
         comm, V = self.comm, problem.V
-        staging = self.path.with_name(self.path.name + ".partial")
-
-        def stage():
-            shutil.rmtree(staging, ignore_errors=True)
-            staging.mkdir(parents=True)
-
-        collective(comm, stage)
         owned = V.dofmap.index_map.size_local
         keys = node_keys(V)[:owned]
         bs = V.dofmap.index_map_bs
@@ -134,12 +131,8 @@ class Checkpoint:
                 "load": path.load, "increment": path.increment, "previous_increment": path.previous_increment,
                 "has_previous": path.u_previous is not None,
                 "history": [dataclasses.asdict(r) for r in path.history], "material_counters": counters}
-
-        def commit():
+        if comm.rank == 0:
             write_json(staging / "checkpoint.json", meta)  # last: a folder without it is incomplete
-            replace_folder(staging, self.path)
-
-        collective(comm, commit)
 
     def load(self, problem) -> LoadPath:
         """Restore ``problem`` (u, material) and return the load path to continue.

@@ -64,10 +64,12 @@ def replace_folder(src: Path, dst: Path) -> None:
 
 class RunFolder:
     """``with RunFolder(final, comm) as path:`` write into ``path``; kept as ``final`` only
-    when the block ends without an exception.  Collective on entry and on success."""
+    when the block ends without an exception.  Collective on entry and on success.
+    ``keep_failed = False`` drops the staging folder of a failed block instead of
+    keeping it as ``<final>.failed`` (a checkpoint that was not finished is worth nothing)."""
 
-    def __init__(self, final: Path, comm):
-        self.final, self.comm = Path(final), comm
+    def __init__(self, final: Path, comm, keep_failed: bool = True):
+        self.final, self.comm, self.keep_failed = Path(final), comm, keep_failed
         self.path = self.final.with_name(self.final.name + ".partial")
         self.failed = self.final.with_name(self.final.name + ".failed")
 
@@ -93,7 +95,9 @@ class RunFolder:
             collective(self.comm, commit)
             return False
         # no collective call here: the other ranks may not have failed
-        if self.comm.rank == 0 and self.path.exists():
+        if self.comm.rank == 0 and self.path.exists() and not self.keep_failed:
+            shutil.rmtree(self.path, ignore_errors=True)
+        elif self.comm.rank == 0 and self.path.exists():
             try:
                 status = self.path / "status.json"
                 if not status.exists():

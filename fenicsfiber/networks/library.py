@@ -17,6 +17,7 @@ from fenicsfiber.networks.generators import (
 )
 from fenicsfiber.networks.measures import orientation_tensor
 from fenicsfiber.networks.network import Network, load_library, save_library
+from fenicsfiber.validation import require_int
 
 #: kind → (generator, its default parameters, their check)
 GENERATORS = {"growth": (growth_network, GROWTH_DEFAULTS, check_growth_parameters),
@@ -35,10 +36,8 @@ def generate(kind: str, count: int, seed: int, **parameters) -> tuple[list[Netwo
     """``count`` networks of type ``kind`` from ``seed``; returns (networks, parameters used)."""
     if kind not in GENERATORS:
         raise SceneError(f"network type must be one of {sorted(GENERATORS)}, got {kind!r}")
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-        raise SceneError(f"network count must be an integer >= 1, got {count!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise SceneError(f"network seed must be an integer >= 0, got {seed!r}")
+    require_int("network count", count)
+    require_int("network seed", seed, minimum=0)
     generator = GENERATORS[kind][0]
     used = generator_parameters(kind, parameters)
     rng = np.random.default_rng(seed)

@@ -242,7 +242,7 @@ def deformed_positions(model: NetworkModel, point: int, F) -> np.ndarray:
 
 
 def compile_kernels() -> str:
-    """Compile (or load) the batch kernel with and without tangent, on a one-fiber
+    """Compile (or load) the batch kernel with and without tangent, on a two-fiber
     network; returns numba's cache folder, where every later process finds them."""
     import os
 

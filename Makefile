@@ -5,7 +5,7 @@ MPIRUN := $(VENV)/bin/mpirun
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup demo test test-serial test-mpi benchmark clean
+.PHONY: setup demo test test-serial test-mpi benchmark docker-check clean
 
 setup:
 	bash scripts/setup-env.sh
@@ -23,6 +23,9 @@ test-mpi:
 
 benchmark: setup
 	$(PY) benchmarks/continuum_error_vs_time.py
+
+docker-check:
+	bash docker/check.sh
 
 clean:
 	rm -rf results

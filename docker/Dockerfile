@@ -6,10 +6,12 @@ ARG BASE=python:3.12-slim-bookworm
 FROM ${BASE}
 
 # libgl/libegl/libxrender/... for VTK's off-screen rendering (pyvista); libgomp1 for gmsh;
-# gcc + libc6-dev for the FFCx JIT (it compiles C at run time; the official python image
-# carries the Python headers); make for the entry point.
-RUN apt-get update \
- && apt-get install -y --no-install-recommends make gcc libc6-dev libgomp1 \
+# gcc + libc6-dev + the Python headers for the FFCx JIT (it compiles C against Python.h
+# at run time: the official python image carries the headers, Debian's python3 needs
+# python3-dev); make for the entry point.
+RUN headers=$(python3 -c 'import os, sysconfig; print("" if os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")) else "python3-dev")') \
+ && apt-get update \
+ && apt-get install -y --no-install-recommends make gcc libc6-dev libgomp1 $headers \
       libgl1 libegl1 libxrender1 libglu1-mesa libxcursor1 libxft2 libxinerama1 \
  && rm -rf /var/lib/apt/lists/*
 

@@ -4,7 +4,7 @@ continuum gel mesh is refined.
 For each refinement (the element sizes divided by 1, 2, 4, …) one load step of the
 continuum traction scene (h = 200 µm by default) is solved with each solver; the table
 gives the cells, dofs, Newton iterations, the seconds in KSPSolve (PETSc's own event
-timer) and ū_FA (equal to the solver tolerance).
+timers, KSPSolve + PCSetUp) and ū_FA (equal to the solver tolerance).
 
     .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/linear_solver.py [--refine 1 2 4] [--thickness 200]
 
@@ -33,8 +33,9 @@ SOLVERS = {
 
 
 def ksp_seconds() -> float:
-    info = PETSc.Log.Event("KSPSolve").getPerfInfo()
-    return float(info["time"])
+    """KSPSolve plus PCSetUp: MUMPS factorises (and GAMG builds its hierarchy) in PCSetUp,
+    which PETSc logs outside KSPSolve."""
+    return sum(float(PETSc.Log.Event(e).getPerfInfo()["time"]) for e in ("KSPSolve", "PCSetUp"))
 
 
 def main():
@@ -64,7 +65,7 @@ def main():
             if comm.rank == 0:
                 print(f"  refine {refine:g} {name:11s} {records[-1]['ksp_seconds']:8.2f} s in KSPSolve", flush=True)
     if comm.rank == 0:
-        print(format_table(["refine", "solver", "cells", "Newton", "KSPSolve s", "wall s", "u_FA um"],
+        print(format_table(["refine", "solver", "cells", "Newton", "KSPSolve+PCSetUp s", "wall s", "u_FA um"],
                            [[r["refine"], r["solver"], r["cells"], r["newton_iterations"], r["ksp_seconds"],
                              r["wall_time_s"], r["fa_displacement_um"]] for r in records]))
         Path(args.output).write_text(json.dumps({"ranks": comm.size, "thickness_um": args.thickness,

@@ -60,7 +60,8 @@ tail -3 "$OUT/test-inside.txt"
 # 5. the same demo outside, on the same commit, compared line by line (the table only)
 step "make demo outside"
 (cd "$WORK/src" && make demo) >"$OUT/demo-outside.txt" 2>&1
-table() { grep -E '^ *[0-9]|thickness|u_inf|h_crit' "$1" | sed 's/[[:space:]]*$//'; }
+# the table's rows without their last column (wall time) and the u_inf/h_crit line
+table() { grep -E '^ *[0-9]|u_inf' "$1" | awk '/u_inf/ {print; next} {NF--; print}'; }
 if diff <(table "$OUT/demo-outside.txt") <(table "$OUT/demo-inside.txt") >"$OUT/demo.diff"; then
   step "demo table inside = outside ($(table "$OUT/demo-inside.txt" | wc -l) lines)"
   table "$OUT/demo-inside.txt"

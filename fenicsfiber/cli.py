@@ -1,5 +1,5 @@
-"""Command line: ``fenicsfiber run|sweep|fit SCENE.toml``, ``fenicsfiber compare SCENE.toml …`` and
-``fenicsfiber networks generate|stats``."""
+"""Command line: ``fenicsfiber run|sweep|fit SCENE.toml``, ``fenicsfiber compare|report SCENE.toml …`` and
+``fenicsfiber networks generate|stats|compile``."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from fenicsfiber.errors import ConvergenceError, SceneError
 
 EPILOG = """output: under the scene's output.directory (default ./results): a traction run in
   <name>_h<thickness>/, a shear run in <name>/, a sweep's table in <name>_sweep/,
-  a comparison in comparison/.  A folder is replaced only when its run finished; a
-  failed run writes <folder>.failed/ (status.json says why) and leaves the last good
-  results as they were.  Traction runs keep a checkpoint in <folder>.checkpoint/
+  a comparison in comparison/, a report in report/index.html.  A folder is replaced
+  only when its run finished; a failed run writes <folder>.failed/ (status.json says
+  why) and leaves the last good results as they were.  Traction runs keep a checkpoint in <folder>.checkpoint/
   every output.checkpoint_every load steps until they finish.
 resume: `run --resume` continues from the checkpoint (on any rank count) or reuses
   finished results made by the same scene and code; `sweep` and `compare` reuse
@@ -63,10 +63,19 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
         p.add_argument("--rerun", action="store_true", help="run again even where a matching finished run exists")
         p.add_argument("--resume", action="store_true", help="continue unfinished runs from their checkpoints")
+    report = scene_command("report", "the paper end to end as one HTML page, from the saved runs of traction "
+                                     "scenes (the comparison) and shear scenes (Fig. 2); runs nothing", many=True)
+    report.add_argument("--thickness", type=float, nargs="+", help="thicknesses (µm); default: the scene's [sweep]")
+    report.add_argument("--movies", action="store_true", help="also animated GIFs of the networks of Figs 8-9")
+    report.add_argument("--choices", nargs="+", default=(), metavar="JSON",
+                        help="results of benchmarks/modelling_choices.py for the 'where we differ' section")
     fit = sub.add_parser("fit", help="fit Ef·Af of fiber-model shear scenes to the shear target")
     fit.add_argument("scenes", nargs="+", help="one or more shear scenes; with several, also one picture of all")
     fit.add_argument("--draws", type=int, default=3, help="network library draws (seeds) to average")
     fit.add_argument("--set", action="append", metavar="KEY=VALUE")
+    fit.add_argument("--weighting", choices=["relative", "absolute"], default="relative",
+                     help="misfit at the target strains: relative (default) or absolute")
+    fit.add_argument("--max-strain", type=float, help="fit only the target strains up to this one (default all)")
     networks = sub.add_parser("networks", help="fiber-network libraries").add_subparsers(dest="action", required=True)
     gen = networks.add_parser("generate", help="generate a seeded network library (npz)")
     gen.add_argument("--type", required=True, choices=["growth", "delaunay"])
@@ -87,7 +96,7 @@ def _run(args) -> None:
 
     from fenicsfiber.scenes import load_scene
 
-    if args.command in ("compare", "fit"):
+    if args.command in ("compare", "fit", "report"):
         scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
     else:
         scene = load_scene(args.scene, _overrides(args.set))
@@ -95,10 +104,17 @@ def _run(args) -> None:
         from fenicsfiber.scenes.comparison import run_comparison
 
         run_comparison(scenes, args.thickness, reuse=not args.rerun, progress=not args.quiet, resume=args.resume)
+    elif args.command == "report":
+        from fenicsfiber.scenes.report import write_report
+
+        page = write_report(scenes, args.thickness, movies=args.movies, choices=args.choices)
+        if MPI.COMM_WORLD.rank == 0:
+            print(f"wrote {page}")
     elif args.command == "fit":
         from fenicsfiber.scenes.fit import fit_fiber_stiffness, fit_picture
 
-        results = [fit_fiber_stiffness(scene, args.draws) for scene in scenes]
+        results = [fit_fiber_stiffness(scene, args.draws, weighting=args.weighting, max_strain=args.max_strain)
+                   for scene in scenes]
         if len(results) > 1 and MPI.COMM_WORLD.rank == 0 and scenes[0].outputs.pictures:
             path = scenes[0].output_dir / "shear_fit_all.png"
             fit_picture(results, path)

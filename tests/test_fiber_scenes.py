@@ -74,6 +74,23 @@ def test_delaunay_shear_fit_within_ten_percent(shared_tmp, network_cache):
         assert saved["EfAf_nN"] == result["EfAf_nN"]
 
 
+def test_fit_weighting_and_strain_range(shared_tmp):
+    """Fitted to γ = 0.1 alone the curve passes through that target point (τ is nearly
+    linear in Ef·Af: the sheared block's F is nearly homogeneous); the absolute misfit
+    weights the large stresses, so it fits γ = 0.5 better than the relative one does."""
+    scene = load_scene(SHEAR, {"output.directory": str(shared_tmp), "output.pictures": False})
+    fits = {(w, g): fit_fiber_stiffness(scene, draws=1, weighting=w, max_strain=g)
+            for w, g in (("relative", 0.1), ("relative", None), ("absolute", None))}
+    first = fits["relative", 0.1]
+    assert first["fitted_up_to_strain"] == 0.1 and abs(first["relative_error"][0]) <= 2e-3
+    assert abs(first["relative_error"][0]) < abs(fits["relative", None]["relative_error"][0]) / 5
+    assert abs(fits["absolute", None]["relative_error"][-1]) < abs(fits["relative", None]["relative_error"][-1])
+    with pytest.raises(SceneError, match="weighting must be one of"):
+        fit_fiber_stiffness(scene, draws=1, weighting="squared")
+    with pytest.raises(SceneError, match=r"max_strain must be >= 0.1"):
+        fit_fiber_stiffness(scene, draws=1, max_strain=0.05)
+
+
 def test_fit_rejects_a_continuum_scene():
     with pytest.raises(SceneError, match="fiber model"):
         fit_fiber_stiffness(load_scene(REPO / "demos" / "yeoh_shear.toml"))

@@ -260,13 +260,18 @@ def test_tiny_forces_scale_linearly():
 
 
 def test_large_force_is_path_independent():
-    """30× the cell force on the coarse gel: 2 and 5 load steps reach the same state
-    (hyperelastic: the answer may not depend on the load path beyond the tolerance)."""
+    """10× the cell force on the coarse gel (ū 6.6 µm, 0.4 of 10 × the 6 nN answer: stiffening):
+    1, 2 and 5 load steps reach the same state (hyperelastic: the answer may not depend on
+    the load path beyond the tolerance). Beyond about 15× the point-loaded coarse mesh has
+    more than one equilibrium (measured: 90 nN gives 8.1788 µm with 1, 2, 8, 20 steps and
+    8.1157 µm with 3 and 5), and whether 20–30× converges depends on the step and rank
+    counts (README, Stability): that is not tested as path independence."""
     coarse = lambda: build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0))  # noqa: E731
-    two, _ = traction_run(180.0, steps=2, gel=coarse())
-    five, history = traction_run(180.0, steps=5, gel=coarse())
-    assert history[-1].load_factor == pytest.approx(1.0) and two > 5.0
-    assert abs(two - five) <= 1e-8 * five
+    answers = [traction_run(60.0, steps=n, gel=coarse()) for n in (1, 2, 5)]
+    assert all(history[-1].load_factor == pytest.approx(1.0) for _, history in answers)
+    one, two, five = (u for u, _ in answers)
+    assert one < 0.5 * 10 * 1.65  # far into the nonlinear range (6 nN: ū 1.65 µm)
+    assert abs(one - five) <= 1e-8 * five and abs(two - five) <= 1e-8 * five
 
 
 def test_newton_step_that_inverts_elements_is_damped():

@@ -66,17 +66,18 @@ def microstructure_metrics(gel_mesh, material, F, threshold: float = 0.1) -> tup
     centres = domain.geometry.x[domain.geometry.dofmaps[0][material.cells]].mean(axis=1)
     points = F.shape[0] // len(material.cells)
     fa_forces = force_statistics(material, F, [c * points + q for c in fa_cells(gel_mesh) for q in range(points)])
-    data = _gather(domain.comm, np.column_stack([centres, delta]))
+    data = _gather(domain.comm, np.column_stack([centres, delta, alpha]))
     fa = domain.comm.gather(fa_forces, root=0)
     result = None
     if domain.comm.rank == 0:
-        x, y, d = data[:, 0], data[:, 1], data[:, 3]
+        x, y, d, a = data[:, 0], data[:, 1], data[:, 3], data[:, 4]
         depth = g.thickness - y
         top_row = depth <= depth.min() + 1e-9
         band = top_row & (x <= g.fa_end)
         fa = [s for part in fa for s in part]
         result = {
             "delta_alpha_top_elements_to_fa_end": float(d[band].mean()),
+            "alpha_top_elements_to_fa_end": float(a[band].mean()),
             "top_elements_counted": int(band.sum()),
             "depth_delta_alpha_above_threshold_um": float(depth[d > threshold].max()) if np.any(d > threshold) else 0.0,
             "delta_alpha_threshold": threshold,

@@ -54,3 +54,26 @@ def stiffness_ratio(model: str, thickness: float):
     """The paper's K_eff(h)/K_eff(10) = ū(10)/ū(h) from Table 2 (MODEL.md §4), or None."""
     here, ref = table2(model, thickness), table2(model, 10.0)
     return None if here is None or ref is None else ref[0] / here[0]
+
+
+#: Table 1: material parameters (Pa; Ef·Af was lost from the paper's text: None).
+TABLE1 = {"continuum": {"C10": 130.0, "C20": 120.0, "C30": 125.0, "nu": 0.49},
+          "growth": {"EfAf": None, "B": 0.2, "G": 10.0, "nu": 0.49},
+          "delaunay": {"EfAf": None, "B": 3.0, "G": 10.0, "nu": 0.49}}
+
+#: §3.4, Figs 8–9: fiber forces (nN) at step 55 in the h = 10 µm gel, networks A (outside
+#: the FA under the inner cell region) and B (just inside the FA's inner boundary); None
+#: where the text does not say.
+FIBER_FORCES = {
+    "growth": {"A": {"tension_fraction": 0.75, "compression_fraction": 0.22, "force_mean": 0.10, "force_sd": 0.35,
+                     "force_max": 2.01, "force_min": -2.14},
+               "B": {"tension_fraction": 0.78, "compression_fraction": 0.21, "force_mean": 0.28, "force_sd": 0.59,
+                     "force_max": 2.57, "force_min": -2.57}},
+    "delaunay": {"A": {"tension_fraction": None, "compression_fraction": 0.54, "force_mean": -0.05, "force_sd": 0.35,
+                       "force_max": 0.88, "force_min": -0.81},
+                 "B": {"tension_fraction": None, "compression_fraction": 0.49, "force_mean": 0.10, "force_sd": 0.60,
+                       "force_max": 2.20, "force_min": -0.96}},
+}
+
+#: §3.3, Fig. 7: mean α over the 25 top elements from x = 0 to 15 µm, for h = 10, 30, 50 µm.
+ALPHA_TOP = {"growth": {10: 0.50, 30: 0.53, 50: 0.54}, "delaunay": {10: 0.41, 30: 0.44, 50: 0.44}}

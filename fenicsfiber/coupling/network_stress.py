@@ -76,6 +76,9 @@ class NetworkStress:
         self._saddle_escapes = 0  # over the committed steps: saddles the network solver left
         self._seconds = np.zeros(3)  # this rank's time in: F expression, network kernel, everything in update
         self.evaluations = 0
+        # network Newton iterations per point, summed over the evaluations: where the kernel's
+        # time goes, point by point (the cost field of benchmarks/weak_scaling.py)
+        self.point_iterations = np.zeros(self.model.points, np.int64)
         self._evaluated_F = None  # F of the last update (the micro state is a function of it)
         self._evaluated_ok = False
 
@@ -109,6 +112,7 @@ class NetworkStress:
             tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
             self.last_report = report
             self.failures = report.failures
+            self.point_iterations += report.iterations
         self.evaluations += 1
         self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
         inadmissible, failed = self.domain.comm.allreduce(

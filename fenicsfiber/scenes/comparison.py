@@ -19,7 +19,7 @@ from fenicsfiber.analysis.thickness import fit_saturation
 from fenicsfiber.errors import SceneError
 from fenicsfiber.io.run_folder import RunFolder, check_distinct_folders
 from fenicsfiber.io.tables import format_table, write_csv, write_json
-from fenicsfiber.scenes.runner import saved_or_run
+from fenicsfiber.scenes.runner import saved_metrics, saved_or_run
 from fenicsfiber.scenes.schema import FocalAdhesionLoading
 from fenicsfiber.validation import require_positive
 
@@ -70,15 +70,48 @@ def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = 
     """Every scene at every thickness (default: each scene's [sweep]); writes
     ``comparison/`` (JSON, CSV, a Markdown table, effective_stiffness.png) under the
     first scene's output directory and returns the summary."""
+    plan = comparison_plan(scenes, thicknesses)  # all checked before any run
+    summary = summarise([(scene, hs, thickness_runs(scene, hs, comm, reuse, resume, progress)) for scene, hs in plan])
+    with RunFolder(scenes[0].output_dir / "comparison", comm) as out:
+        if comm.rank == 0:
+            text = comparison_table(summary)
+            write_json(out / "comparison.json", summary)
+            write_csv(out / "comparison.csv", [{"scene": n, **r} for n, e in summary["models"].items()
+                                               for r in e["runs"]])
+            (out / "comparison.md").write_text(text + "\n")
+            if scenes[0].outputs.pictures:
+                from fenicsfiber.io.pictures import stiffness_picture
+
+                stiffness_picture(*stiffness_curves(summary), out / "effective_stiffness.png")
+            print(text)
+    return summary
+
+
+def comparison_plan(scenes, thicknesses=None) -> list[tuple]:
+    """(scene, thicknesses) of each traction scene, every one checked."""
     if not scenes:
         raise SceneError("a comparison needs at least one traction scene")
     names = [s.name for s in scenes]
     if len(set(names)) != len(names):
         raise SceneError(f"scene names must differ (their runs share an output folder): {names}")
-    plan = [(scene, thicknesses_of(scene, thicknesses)) for scene in scenes]  # all checked before any run
+    return [(scene, thicknesses_of(scene, thicknesses)) for scene in scenes]
+
+
+def saved_runs(scene, hs, comm=MPI.COMM_WORLD) -> list[dict]:
+    """The saved metrics of ``scene`` at each thickness; a SceneError naming every missing
+    or stale one (made by other physics or code) instead of running it."""
+    runs = [saved_metrics(scene.with_thickness(h), comm) for h in hs]
+    missing = [h for h, run in zip(hs, runs) if run is None]
+    if missing:
+        raise SceneError(f"scene {scene.name!r}: no finished run with this physics and code at h = "
+                         f"{', '.join(f'{h:g}' for h in missing)} µm (run `fenicsfiber compare` first)")
+    return runs
+
+
+def summarise(plan_runs) -> dict:
+    """The comparison summary of [(scene, thicknesses, their metrics)]."""
     models = {}
-    for scene, hs in plan:
-        runs = thickness_runs(scene, hs, comm, reuse, resume, progress)
+    for scene, hs, runs in plan_runs:
         reference = runs[0]["effective_stiffness_kPa"]
         rows = []
         for h, run in zip(hs, runs):
@@ -93,19 +126,7 @@ def run_comparison(scenes, thicknesses=None, comm=MPI.COMM_WORLD, reuse: bool = 
             u = {h: r["fa_displacement_mean_um"] for h, r in zip(hs, rows)}
             entry["fa_displacement_rise"] = u[RISE_SPAN[1]] / u[RISE_SPAN[0]] - 1.0
         models[scene.name] = entry
-    summary = {"models": models}
-    with RunFolder(scenes[0].output_dir / "comparison", comm) as out:
-        if comm.rank == 0:
-            text = comparison_table(summary)
-            write_json(out / "comparison.json", summary)
-            write_csv(out / "comparison.csv", [{"scene": n, **r} for n, e in models.items() for r in e["runs"]])
-            (out / "comparison.md").write_text(text + "\n")
-            if scenes[0].outputs.pictures:
-                from fenicsfiber.io.pictures import stiffness_picture
-
-                stiffness_picture(*_stiffness_curves(summary), out / "effective_stiffness.png")
-            print(text)
-    return summary
+    return {"models": models}
 
 
 def comparison_table(summary: dict) -> str:
@@ -130,7 +151,7 @@ def comparison_table(summary: dict) -> str:
     return text
 
 
-def _stiffness_curves(summary: dict):
+def stiffness_curves(summary: dict):
     """label -> (h, K_eff) and label -> (h, the paper's K/K10) for the Fig. 6 picture."""
     curves, ratios = {}, {}
     for name, entry in summary["models"].items():

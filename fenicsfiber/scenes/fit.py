@@ -3,7 +3,7 @@
 The network stress is linear in Ef·Af (equilibrium positions do not depend on it), so
 two simple-shear runs (Ef·Af = 1 and 2 nN) separate the network part s(γ) from the
 matrix part m(γ); Ef·Af minimises the relative misfit Σ ((Ef·Af s + m − τ)/τ)² at the
-target strains.  Each library draw (network seed) gives one value; a final run at the
+target strains (or, as options, the absolute misfit, or only strains up to a limit).  Each library draw (network seed) gives one value; a final run at the
 mean value checks the curve.
 """
 
@@ -31,15 +31,28 @@ def _curve(scene, EfAf, seed, comm):
     return grid, np.interp(grid, result["shear_strain"], result["shear_stress_Pa"])
 
 
-def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD) -> dict:
+#: How the misfit at the target strains is weighted: relative (the paper's choice is not
+#: stated; relative treats every strain alike) or absolute (the large strains dominate).
+WEIGHTINGS = ("relative", "absolute")
+
+
+def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD, weighting: str = "relative",
+                        max_strain: float | None = None) -> dict:
+    """Ef·Af (nN) of ``scene`` fitted to the target points up to ``max_strain`` (default
+    all, γ ≤ 0.5) with the given ``weighting``; the whole curve is reported."""
     if scene.fibers is None or not isinstance(scene.loading, SimpleShearLoading):
         raise SceneError("fit needs a fiber model (growth/delaunay) with loading.type = 'simple_shear'")
     if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
         raise SceneError(f"fit: draws must be an integer >= 1, got {draws!r}")
+    if weighting not in WEIGHTINGS:
+        raise SceneError(f"fit: weighting must be one of {WEIGHTINGS}, got {weighting!r}")
     gamma_t, tau_t = np.array(SHEAR_TARGET).T
+    if max_strain is not None and not (gamma_t.min() <= max_strain):
+        raise SceneError(f"fit: max_strain must be >= {gamma_t.min()} (the first target strain), got {max_strain}")
     if scene.loading.max_shear_strain < gamma_t.max() - 1e-12:
         raise SceneError(f"fit: loading.max_shear_strain must reach {gamma_t.max()}")
-    w = 1.0 / tau_t**2
+    used = gamma_t <= (gamma_t.max() if max_strain is None else max_strain) + 1e-12
+    w = np.where(used, 1.0 / tau_t**2 if weighting == "relative" else 1.0, 0.0)
     best = lambda s, m: float(np.sum(w * s * (tau_t - m)) / np.sum(w * s * s))
     values, parts = [], []
     for draw in range(draws):
@@ -57,6 +70,7 @@ def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD) -> dict:
     relative = (fitted - tau_t) / tau_t
     result = {
         "scene": scene.name, "model": scene.model, "B": scene.fibers.B, "EfAf_nN": EfAf,
+        "weighting": weighting, "fitted_up_to_strain": float(gamma_t[used].max()),
         "EfAf_sd_nN": float(np.std(values)), "EfAf_per_draw_nN": values,
         "target_strain": gamma_t.tolist(), "target_stress_Pa": tau_t.tolist(),
         "fitted_stress_Pa": fitted.tolist(), "relative_error": relative.tolist(),

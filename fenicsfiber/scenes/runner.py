@@ -1,7 +1,8 @@
 """Run a validated scene: build only what it names, solve, write what it asks for.
 
 Outputs go to ``<output.directory>/<name>[_h<thickness>]/``: ``metrics.json`` (and
-``.csv``), ``status.json``, ``fields.xdmf`` and PNG pictures.  The folder is replaced
+``.csv``), ``status.json``, ``fields.xdmf``, PNG pictures and, for the report, ``maps.npz``
+and ``networks.npz`` (``fenicsfiber.analysis.maps``).  The folder is replaced
 whole when a run finishes (``fenicsfiber.io.run_folder``); a failed run leaves it as
 it was and writes ``<folder>.failed/`` (``status.json`` with the message, the fields
 up to the last converged step).  A traction run saves a checkpoint
@@ -101,9 +102,16 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
         writer = FieldWriter(out / "fields.xdmf", problem, with_stress=sampler is not None)
 
     bar = Progress(comm, loading.steps, f"h={g.thickness:g} µm", progress, start=path.load)
+    tracked = None
+    if scene.fibers is not None and outputs.metrics:  # the report's network views (Figs 8–9)
+        from fenicsfiber.analysis.maps import TrackedNetworks
+
+        tracked = TrackedNetworks(gel, problem.material)
 
     def on_step(result):
         bar.step(result)
+        if tracked is not None:
+            tracked.record(result.load_factor)
         if writer is not None:
             cell_stress = sampler.cell_average(sampler.gauss()) if sampler is not None else None
             writer.write(result.load_factor, cell_stress)
@@ -152,13 +160,20 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
                "load_steps": len(history), "newton_iterations": int(sum(r.iterations for r in history)),
                "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
                "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
+    maps = networks = None
     if outputs.metrics:
+        from fenicsfiber.analysis.maps import cell_maps
+
         gauss = sampler.gauss() if sampler is not None else None
         nodal = sampler.nodal(gauss) if sampler is not None else None
         metrics.update(traction_metrics(gel, problem.u, nodal, gauss, loading.total_force))
+        micro = (None, None)
         if scene.fibers is not None:
             metrics.update(microstructure()[0])
             metrics.update(problem.material.solver_summary())
+            micro = microstructure()[1][:2]
+            networks = tracked.gathered()
+        maps = cell_maps(gel, problem.u, None if gauss is None else sampler.cell_average(gauss), *micro)
     profile = top_surface_profile(gel, problem.u) if (outputs.metrics or outputs.pictures) else None
     metrics["top_surface_profile"] = None if profile is None else profile.tolist()
     if outputs.pictures:
@@ -175,6 +190,9 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
             write_csv(out / "metrics.csv", [{k: v for k, v in metrics.items() if k != "top_surface_profile"}])
             write_csv(out / "top_surface_profile.csv",
                       [{"x_um": x, "u_magnitude_um": u} for x, u in profile])
+            np.savez_compressed(out / "maps.npz", **maps)
+            if networks is not None:
+                np.savez_compressed(out / "networks.npz", **networks)
         write_json(out / "status.json", {"converged": True, "scene_fingerprint": scene.fingerprint, **record})
     problem.destroy()
     return metrics
@@ -186,16 +204,22 @@ def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, resume: bool = 
     the same physics and code (fingerprint), else a run (continued from its checkpoint
     with ``resume``).  Rank 0's metrics on every rank (wall times differ per rank), as a
     reuse gives."""
-    path = scene.output_dir / folder_name(scene.name, scene.geometry.thickness) / "metrics.json"
-    saved = None
-    if comm.rank == 0 and reuse and path.exists():
-        saved = json.loads(path.read_text())
-        if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
-            saved = None
-    saved = comm.bcast(saved, root=0)
+    saved = saved_metrics(scene, comm) if reuse else None
     if saved is not None:
         return saved
     return comm.bcast(run_traction(scene, comm, progress, resume), root=0)
+
+
+def saved_metrics(scene, comm=MPI.COMM_WORLD) -> dict | None:
+    """The finished traction run's saved metrics if the same physics and code made them
+    (fingerprint), else None; read on rank 0, the same on every rank."""
+    path = scene.output_dir / folder_name(scene.name, scene.geometry.thickness) / "metrics.json"
+    saved = None
+    if comm.rank == 0 and path.exists():
+        saved = json.loads(path.read_text())
+        if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
+            saved = None
+    return comm.bcast(saved, root=0)
 
 
 def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
@@ -240,7 +264,8 @@ def _shear(scene, comm, progress, out) -> dict:
         if scene.outputs.metrics:
             write_csv(out / "shear_curve.csv", [{"shear_strain": g_, "shear_stress_Pa": t_}
                                                 for g_, t_ in zip(gamma, tau)])
-            write_json(out / "shear_curve.json", {**result, **run_record(scene.physics(), comm.size)})
+            write_json(out / "shear_curve.json", {**result, "scene_fingerprint": scene.fingerprint,
+                                                  **run_record(scene.physics(), comm.size)})
         if scene.outputs.pictures:
             from fenicsfiber.io.pictures import curve_picture
 

@@ -52,6 +52,9 @@ def knobs(model: str) -> dict:
         "library": [(str(n), {"network.count": n}) for n in (10, 25, 50, 100)],
         "network_tol": network_tolerance,
         "macro_tol": [(f"{t:g}", {"solver.petsc_options.snes_rtol": t}) for t in (1e-3, 1e-4, 1e-6, 1e-8, 1e-10)],
+        # the skip-solve shortcut (network.solver.skip_tol; 0 = off, the reference): exact
+        # to the Newton tolerance by construction (the exact pass), so this measures its cost
+        "skip_tol": [(f"{t:g}", {"network.solver.skip_tol": t}) for t in (3e-2, 1e-2, 1e-3, 0.0)],
     }
 
 

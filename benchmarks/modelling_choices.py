@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.scenes import load_scene
 from fenicsfiber.scenes.fit import fit_fiber_stiffness
@@ -93,7 +94,11 @@ def main():
         name = f"choice{len(rows)}_{args.model}"
         scene = load_scene(REPO / "demos" / f"{args.model}_traction.toml",
                            {**QUIET, **mesh, **both, **traction_only, "fibers.EfAf": EfAf, "name": name})
-        m = run_traction(scene, comm, progress=False)
+        try:
+            m = run_traction(scene, comm, progress=False)
+        except ConvergenceError as err:  # recorded, not fatal: the other choices still run
+            rows.append({"choice": choice, "EfAf_nN": EfAf, "failed": str(err), "wall_s": time.perf_counter() - start})
+            continue
         rows.append({"choice": choice, "EfAf_nN": EfAf, "u_fa_um": m["fa_displacement_mean_um"],
                      "s1_fa_Pa": m["fa_principal_stress_nodal_mean_Pa"], "wall_s": time.perf_counter() - start,
                      "folder": str(WORK / f"{name}_h10")})
@@ -103,15 +108,15 @@ def main():
         return
     base = rows[0]
     for r in rows:
-        r["u_fa_change"] = r["u_fa_um"] / base["u_fa_um"] - 1.0
+        r["u_fa_change"] = r["u_fa_um"] / base["u_fa_um"] - 1.0 if "u_fa_um" in r else None
     maps = np.load(Path(base["folder"]) / "maps.npz")
     grad = displacement_gradient(maps)
     X = maps["corners"]
     top = np.isclose(X[:, :, 1].max(axis=1), 10.0) & (X[:, :, 0].max(axis=1) > 9.0) & (X[:, :, 0].min(axis=1) < 15.0)
     estimate = {"grad_u_fa_mean": float(grad[top].mean()), "grad_u_max": float(grad.max())}
     print(format_table(["choice", "Ef·Af nN", "u_FA um", "change", "s1_FA Pa", "wall s"],
-                       [[r["choice"], r["EfAf_nN"], r["u_fa_um"], r["u_fa_change"], r["s1_fa_Pa"], r["wall_s"]]
-                        for r in rows]))
+                       [[r["choice"], r["EfAf_nN"], r.get("u_fa_um", "failed"), r["u_fa_change"], r.get("s1_fa_Pa"),
+                         r["wall_s"]] for r in rows]))
     print(f"boundary-correction term / div σ ~ ‖∇u‖: {estimate['grad_u_fa_mean']:.3f} over the FA cells "
           f"(mean), {estimate['grad_u_max']:.3f} at most")
     out = REPO / "benchmarks" / f"modelling_choices_{args.model}.json"

@@ -117,6 +117,23 @@ def test_delaunay_traction_demo_small(shared_tmp):
         assert all(f'Name="{n}"' in xdmf for n in ("alpha", "delta_alpha", "alignment_direction"))
 
 
+def test_skipped_network_solves_leave_the_answer_exact(shared_tmp):
+    """network.solver.skip_tol linearises barely moved networks during Newton, and the
+    problem re-checks every converged state with all of them solved: ū_FA and σ1 equal the
+    run without the shortcut to the Newton tolerance, while a share of the solves was skipped."""
+    runs = {}
+    for tol in (0.0, 0.02):
+        scene = load_scene(DELAUNAY_DEMO, {**DELAUNAY_FAST, "name": f"skip{tol:g}", "output.directory": str(shared_tmp),
+                                           "output.xdmf": False, "output.pictures": False,
+                                           "network.solver.skip_tol": tol})
+        runs[tol] = run_traction(scene, MPI.COMM_WORLD, progress=False)
+    exact, skipping = runs[0.0], runs[0.02]
+    assert exact["network_solves_skipped_fraction"] == 0.0
+    assert skipping["network_solves_skipped_fraction"] > 0.1
+    for key in ("fa_displacement_mean_um", "fa_principal_stress_nodal_mean_Pa", "delta_alpha_top_elements_to_fa_end"):
+        assert skipping[key] == pytest.approx(exact[key], rel=1e-6)
+
+
 def test_growth_shear_fit(shared_tmp):
     """Growth networks (B = 0.2) fitted by Ef·Af alone: within 12 % of the fibrin target
     from γ = 0.2 to 0.5 and softer than it at γ = 0.1 (floppy at small strain; the

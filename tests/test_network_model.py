@@ -195,6 +195,50 @@ def test_committed_state_moves_to_a_fresh_model(library):
         NetworkModel(lib, params(kind), [0, 1, 2]).restore_fields(original.committed_fields())
 
 
+def test_linearised_points_are_second_order_accurate():
+    """A point linearised from its committed solve (SolverOptions.skip_tol) errs by O(|ΔF|²)
+    against solving it: halving ΔF quarters the error; an unlinearisable point is refused.
+    (Delaunay networks: unique equilibria, so the exact stress is a smooth function of F.)"""
+    networks, _ = generate("delaunay", 3, seed=5)
+    options = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=400, skip_tol=0.05)
+    model = NetworkModel(CompiledLibrary(networks), params("delaunay"), [0, 1, 2], options)
+    assert not model.barely_moved(np.tile(shear(0.01), (3, 1, 1))).any()  # nothing solved with a tangent yet
+    F0, _ = ramp(model, shear(0.15), steps=5)
+    errors = []
+    for eps in (0.02, 0.01, 0.005):
+        F = F0 + eps * np.array([[0.3, 1.0, 0.0], [0.2, -0.4, 0.1], [0.0, 0.5, 0.2]])
+        mask = model.barely_moved(F)
+        assert mask.all()
+        lin, _, dlin, report = model.evaluate(F, tangent=True, linearise=mask)
+        exact, _, _, _ = model.evaluate(F, tangent=True)
+        assert report.linearised.all() and not report.iterations.any()
+        errors.append(np.abs(lin - exact).max() / np.abs(exact).max())
+    assert errors[0] < 5e-2 and 3.0 < errors[0] / errors[1] < 5.0 and 3.0 < errors[1] / errors[2] < 5.0
+    far = F0 + 0.1 * np.eye(3)
+    assert not model.barely_moved(far).any()
+    model.rollback()
+    with pytest.raises(ValueError, match="only points with a committed solve"):
+        NetworkModel(CompiledLibrary(networks), params("delaunay"), [0], options).evaluate(
+            shear(0.01)[None], tangent=True, linearise=np.ones(1, bool))
+
+
+def test_networks_with_short_fibers_converge_at_tiny_strain():
+    """Delaunay networks clipped at the cube faces have very short fibers (down to 2e-4 of
+    the RVE); at the strains far from a focal adhesion on the first load step (1e-7 and
+    below) their residual's round-off exceeded the strain-scaled tolerance and they failed
+    by the hundred. With the round-off floor they converge, to the linear-regime stress."""
+    networks, _ = generate("delaunay", 8, seed=3, boundary="clip")
+    assert min(n.lengths.min() for n in networks) < 1e-3  # the short fibers of the case
+    slopes = {}
+    for strain in (1e-5, 1e-7, 1e-9):
+        model = NetworkModel(CompiledLibrary(networks), params("delaunay"), np.arange(8))
+        tau, _, _, report = model.evaluate(np.tile(shear(strain), (8, 1, 1)), tangent=True, raise_on_failure=False)
+        assert report.converged.all(), f"strain {strain}: {report.failures}"
+        slopes[strain] = tau[:, 0, 1] / strain
+    for strain in (1e-7, 1e-9):  # linear regime: the same shear modulus per network
+        assert np.allclose(slopes[strain], slopes[1e-5], rtol=1e-3)
+
+
 def test_failed_network_is_reported_never_used(library):
     kind, lib = library
     model = NetworkModel(lib, params(kind), np.arange(3), SolverOptions(max_iterations=1, predictor=False))

@@ -79,6 +79,12 @@ class NetworkStress:
         # network Newton iterations per point, summed over the evaluations: where the kernel's
         # time goes, point by point (the cost field of benchmarks/weak_scaling.py)
         self.point_iterations = np.zeros(self.model.points, np.int64)
+        self._solves = np.zeros(2, np.int64)  # this rank's point evaluations: solved, linearised
+        self._exact = False  # every network solved (the exact pass; SolverOptions.skip_tol)
+        # the points linearised during this Newton solve, chosen at its first update and then
+        # kept, so that the residual stays a smooth function of u within the solve
+        self._linearise = None
+        self._linearised_last = False  # the last update linearised some point (on some rank)
         self._evaluated_F = None  # F of the last update (the micro state is a function of it)
         self._evaluated_ok = False
 
@@ -108,15 +114,22 @@ class NetworkStress:
             return self._evaluated_ok
         admissible = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
         self.failures = []
+        linearised = 0
         if admissible:
-            tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
+            if self._linearise is None:
+                self._linearise = np.zeros(len(F), np.bool_) if self._exact else self.model.barely_moved(F)
+            tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False,
+                                                       linearise=self._linearise)
             self.last_report = report
             self.failures = report.failures
             self.point_iterations += report.iterations
+            linearised = int(report.linearised.sum())
+            self._solves += (len(F) - linearised, linearised)
         self.evaluations += 1
         self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
-        inadmissible, failed = self.domain.comm.allreduce(
-            np.array([int(not admissible), len(self.failures)]), op=MPI.SUM)
+        inadmissible, failed, linearised = self.domain.comm.allreduce(
+            np.array([int(not admissible), len(self.failures), linearised]), op=MPI.SUM)
+        self._linearised_last = linearised > 0
         self._evaluated_F, self._evaluated_ok = F, not (inadmissible or failed)
         if not self._evaluated_ok:
             if self.domain.comm.rank == 0:  # why the iterate is about to be rejected
@@ -130,6 +143,18 @@ class NetworkStress:
         self._seconds[2] += time.perf_counter() - started
         return True
 
+    # --- LinearisingMaterial (SolverOptions.skip_tol) -------------------------
+    def linearised_last(self) -> bool:
+        """Whether the last update linearised some network instead of solving it (the same
+        on every rank)."""
+        return self._linearised_last
+
+    def set_exact(self, exact: bool) -> None:
+        """Solve every network (True: the exact pass that checks a converged state) or let
+        the barely moved ones be linearised (False)."""
+        self._exact = exact
+        self._evaluated_F = self._linearise = None  # the next update evaluates again, in the new mode
+
     def cauchy_gauss(self) -> np.ndarray:
         """The networks' Cauchy stress (kPa) at the Gauss points of the owned cells, from
         the last update (without the matrix term, which the problem integrates)."""
@@ -137,6 +162,7 @@ class NetworkStress:
 
     def commit(self) -> None:
         self.model.commit()
+        self._linearise = None  # chosen again at the next solve's first update
         report = self.last_report
         self._regularised.append(0 if report is None else int(report.regularised.sum()))
         self._saddle_escapes += 0 if report is None else int(report.saddle_escapes.sum())
@@ -153,11 +179,15 @@ class NetworkStress:
         comm.Allreduce(self._seconds, seconds, op=MPI.MAX)
         comm.Allreduce(self._seconds, total, op=MPI.SUM)
         mean_kernel = total[1] / comm.size
+        skipped = np.zeros(2, np.int64)
+        comm.Allreduce(self._solves, skipped, op=MPI.SUM)
         return {"networks_regularised_max_fraction": float(max(counts) / max(points, 1)),
                 "networks_regularised_last_fraction": float(counts[-1] / max(points, 1)),
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
                 # assembly, the linear solves and output)
                 "network_evaluations": self.evaluations,
+                # point evaluations linearised from the committed solve (SolverOptions.skip_tol)
+                "network_solves_skipped_fraction": float(skipped[1] / max(skipped.sum(), 1)),
                 "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
                 "time_deformation_gradient_s": float(seconds[0]),
                 "time_network_kernel_s": float(seconds[1]),
@@ -169,7 +199,7 @@ class NetworkStress:
 
     def rollback(self) -> None:
         self.model.rollback()
-        self._evaluated_F = None  # the trial state is gone
+        self._evaluated_F = self._linearise = None  # the trial state is gone
 
     def _regularised_over_ranks(self) -> list[int]:
         """Per committed step, the networks equilibrated only with the fallback tether,
@@ -192,4 +222,4 @@ class NetworkStress:
         self._regularised = [int(c) if root else 0 for c in counters["regularised"]]
         self._saddle_escapes = int(counters["saddle_escapes"]) if root else 0
         self.evaluations = int(counters["evaluations"])
-        self._evaluated_F = None
+        self._evaluated_F = self._linearise = None

@@ -54,9 +54,12 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                    dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
                    rtol, atol, stress_rtol, tether, fallback_tether, max_it, x_state, x_ptr, sens_state, F_last,
                    has_sens, predictor, prefer_tether,
-                   want_tangent, tau, dtau, codes, iterations, residuals, escapes):
-    """All quadrature points in parallel; each has its own interior positions in x_state."""
+                   want_tangent, tau, dtau, codes, iterations, residuals, escapes, solve):
+    """All quadrature points with ``solve[qp]`` in parallel (the others are left as they
+    are: the caller linearises them); each has its own interior positions in x_state."""
     for qp in prange(F.shape[0]):
+        if not solve[qp]:
+            continue
         k = network_of_point[qp]
         n0, n1 = node_ptr[k], node_ptr[k + 1]
         ndof = dof_ptr[k + 1] - dof_ptr[k]

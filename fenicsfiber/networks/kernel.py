@@ -28,9 +28,9 @@ energy U = Σ_f ∫ T dl is minimised by Newton's method with safeguards for flo
   the floppy problem well posed; as ``fallback_tether`` only for a last retry, whose
   result is reported as REGULARISED.
 
-Convergence: max |interior force| ≤ atol·EfAf·max(|E|, 1e-6) + rtol·max |fiber force|
-(forces vanish with the strain E, so a fixed floor would accept nearly affine guesses
-near F = I), or, with stress_rtol > 0, a full exact Newton step that would move the
+Convergence: max |interior force| ≤ max(atol·EfAf·max(|E|, 1e-6), 2.2e-14·EfAf/L_min) +
+rtol·max |fiber force| (forces vanish with the strain E, so a fixed floor would accept
+nearly affine guesses near F = I; the second term is the residual's round-off), or, with stress_rtol > 0, a full exact Newton step that would move the
 network stress by less than stress_rtol: floppy growth networks creep along
 near-mechanisms for hundreds of steps after their stress has stopped moving.
 The tangent comes from static condensation, reusing the last Newton factorisation
@@ -106,7 +106,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     # the absolute tolerances scale with the strain: near F = I every force does, and a
     # fixed floor would accept a nearly affine guess as converged (stress noise of
     # atol/|E| relative, which stalls the macro Newton on its first load steps)
-    force_floor = atol * EfAf * max(strain_size(F), STRAIN_FLOOR)
+    force_floor = max(atol * EfAf * max(strain_size(F), STRAIN_FLOOR), ROUNDOFF_FLOOR * EfAf / L.min())
     kt = tether * EfAf
     it = 0
     code = NOT_CONVERGED
@@ -390,6 +390,13 @@ EXACT_PIVOT = 1e-11
 
 #: Below this strain the absolute tolerance stops shrinking (force round-off ~1e-16·EfAf).
 STRAIN_FLOOR = 1e-6
+
+#: The residual's round-off floor, × EfAf / (shortest fiber, RVE units): a fiber force is
+#: EfAf·E with E from positions of size ~1, so it carries ~ε·EfAf/L of round-off, summed over
+#: a node's fibers. Below it a network cannot converge at any strain: measured, Delaunay
+#: networks with fibers clipped at the faces (short fibers) failed by the hundred at the
+#: first load step's strain (~1e-7 far from the FA) without this floor.
+ROUNDOFF_FLOOR = 1e2 * 2.220446049250313e-16
 
 
 #: Largest last step (nondimensional) after which its factorisation is reused for the tangent.

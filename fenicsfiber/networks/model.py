@@ -39,6 +39,11 @@ class SolverOptions:
     fallback_tether: float = 0.0  # × Ef·Af: the tether of the last retries (×10, ×100 if they fail), reported as regularised (0: none)
     max_iterations: int = 200
     predictor: bool = True  # warm start along dx/dF (affine ΔF·X before a sensitivity exists)
+    # a point whose F (at the first Newton iterate of a load step) moved by at most this
+    # (largest component of F − F_c) since its last committed solve is not solved during
+    # that step's Newton solve: τ = τ_c + dτ/dF_c : (F − F_c) (0: off). The macro problem
+    # then re-checks the converged state with every network solved (the exact pass)
+    skip_tol: float = 0.0
 
     def __post_init__(self):
         if not (self.rtol > 0 and self.atol > 0):
@@ -48,6 +53,8 @@ class SolverOptions:
                 raise ValueError(f"network solver {name} must be in [0, 1) (× Ef·Af), got {getattr(self, name)}")
         if not (0.0 <= self.stress_rtol < 1.0):
             raise ValueError(f"network solver stress_rtol must be in [0, 1), got {self.stress_rtol}")
+        if not (0.0 <= self.skip_tol < 0.1):
+            raise ValueError(f"network solver skip_tol must be in [0, 0.1), got {self.skip_tol}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"network solver max_iterations must be an integer >= 1, got {self.max_iterations}")
 
@@ -58,6 +65,7 @@ class Report:
     iterations: np.ndarray
     residuals: np.ndarray
     saddle_escapes: np.ndarray  # converged states rejected as saddles, left along negative curvature
+    linearised: np.ndarray  # not solved: stress linearised from the committed solve (SolverOptions.skip_tol)
 
     @property
     def converged(self) -> np.ndarray:
@@ -140,6 +148,11 @@ class NetworkModel:
             # finite strain); switched only at commit, so a step's residual stays a
             # function of F
             "prefer_tether": np.zeros(len(assignment), np.bool_),
+            # τ and dτ/dF of the last solve at F_last, for SolverOptions.skip_tol (has_base:
+            # the point has been solved with its tangent since the reference state)
+            "tau_base": np.zeros((len(assignment), 3, 3)),
+            "dtau_base": np.zeros((len(assignment), 81)),
+            "has_base": np.zeros(len(assignment), np.bool_),
         }
         for name, value in self._committed.items():
             setattr(self, name, value.copy())
@@ -162,7 +175,8 @@ class NetworkModel:
         ones = np.ones(self.points, np.int64)
         ndof = np.diff(self.x_ptr)
         return {"x": ndof, "sens": 9 * ndof if self.options.predictor else 0 * ones,
-                "F_last": 9 * ones, "has_sens": ones, "prefer_tether": ones}
+                "F_last": 9 * ones, "has_sens": ones, "prefer_tether": ones,
+                "tau_base": 9 * ones, "dtau_base": 81 * ones, "has_base": ones}
 
     def committed_fields(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """The committed state per point: name -> (values per point, flat values)."""
@@ -184,11 +198,21 @@ class NetworkModel:
         for name, value in self._committed.items():
             np.copyto(getattr(self, name), value)
 
-    def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True):
+    def barely_moved(self, F) -> np.ndarray:
+        """Points whose F is within ``SolverOptions.skip_tol`` (largest component) of the F of
+        their committed solve, which has a tangent: those ``evaluate`` may linearise."""
+        if not self.options.skip_tol > 0:
+            return np.zeros(self.points, np.bool_)
+        dF = np.abs(np.asarray(F) - self._committed["F_last"]).reshape(self.points, 9).max(axis=1)
+        return self._committed["has_base"] & (dF <= self.options.skip_tol)
+
+    def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True, linearise=None):
         """τ (points, 3, 3), σ, dτ/dF (points, 3, 3, 3, 3) or None, Report.
 
         Points whose network did not converge get NaN stress; with ``raise_on_failure``
-        a NetworkConvergenceError names them."""
+        a NetworkConvergenceError names them.  Points in ``linearise`` (a mask within
+        ``barely_moved``, with a tangent asked for) are not solved: τ = τ_c + dτ/dF_c : (F − F_c)
+        from their committed solve (``Report.linearised``)."""
         from fenicsfiber.networks import batch
 
         F = validate_deformation(F, self.points)
@@ -196,7 +220,15 @@ class NetworkModel:
         n = self.points
         tau = np.zeros((n, 3, 3))
         dtau = np.zeros((n, 81)) if tangent else np.zeros((n, 0))
-        report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, np.int64))
+        skip = np.zeros(n, np.bool_) if linearise is None or not tangent else np.asarray(linearise, np.bool_)
+        if skip.any():
+            if not np.all(self.has_base[skip]):
+                raise ValueError("only points with a committed solve (barely_moved) can be linearised")
+            dF = (F - self.F_last).reshape(n, 9)[skip]
+            tau[skip] = self.tau_base[skip] + np.einsum("pij,pj->pi", self.dtau_base[skip].reshape(-1, 9, 9),
+                                                       dF).reshape(-1, 3, 3)
+            dtau[skip] = self.dtau_base[skip]
+        report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, np.int64), skip)
         lib, opt = self.library, self.options
         batch.evaluate_batch(
             F, self.network_of_point, lib.node_ptr, lib.X, lib.node_dof, lib.fiber_ptr, lib.fibers, lib.L,
@@ -204,8 +236,11 @@ class NetworkModel:
             lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,
             opt.stress_rtol, opt.tether, opt.fallback_tether, opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
             self.has_sens, opt.predictor, self.prefer_tether, tangent, tau, dtau, report.codes, report.iterations, report.residuals,
-            report.saddle_escapes)
+            report.saddle_escapes, ~skip)
         bad = ~report.converged
+        if tangent:  # the solved points' new linearisation base (committed with the state)
+            solved = ~skip & ~bad
+            self.tau_base[solved], self.dtau_base[solved], self.has_base[solved] = tau[solved], dtau[solved], True
         tau[bad] = np.nan
         if tangent:
             dtau[bad] = np.nan

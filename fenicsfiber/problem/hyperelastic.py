@@ -37,7 +37,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.problem.protocols import QuadraturePointMaterial, StrainEnergy, UFLStress
+from fenicsfiber.problem.protocols import LinearisingMaterial, QuadraturePointMaterial, StrainEnergy, UFLStress
 from fenicsfiber.validation import require_choice
 
 #: Quadrature degree of the full 2×2×2 Gauss rule on hexahedra (basix).
@@ -338,9 +338,24 @@ class HyperelasticProblem:
         """One Newton solve at the current load: (converged, iterations, final residual norm).
 
         A diverged or non-finite solve returns converged = False; the caller restores state.
+        A material that linearised some points (``LinearisingMaterial``) has its converged
+        state checked again with every point solved: Newton goes on from there until the
+        exact residual meets the tolerance (usually at once), so the answer is that of an
+        exact solve to the Newton tolerance.
         """
         self.u.x.petsc_vec.copy(self._x)
         self.diagnosis = None
+        converged, iterations, norm = self._newton()
+        if converged and isinstance(self.material, LinearisingMaterial) and self.material.linearised_last():
+            self.material.set_exact(True)
+            try:
+                converged, more, norm = self._newton()
+            finally:
+                self.material.set_exact(False)
+            iterations += more
+        return converged, iterations, norm
+
+    def _newton(self) -> tuple[bool, int, float]:
         self._snes.solve(None, self._x)
         reason = self._snes.getConvergedReason()
         norm = self._snes.getFunctionNorm()

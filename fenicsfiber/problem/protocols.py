@@ -96,6 +96,17 @@ PointFields = dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 @runtime_checkable
+class LinearisingMaterial(Protocol):
+    """A quadrature-point material that may linearise some points' stress instead of
+    solving them (``NetworkStress`` with ``skip_tol``): the problem then re-checks every
+    converged state with ``set_exact(True)``, so an accepted state is always exact."""
+
+    def linearised_last(self) -> bool: ...
+
+    def set_exact(self, exact: bool) -> None: ...
+
+
+@runtime_checkable
 class RestartableMaterial(Protocol):
     """Committed state keyed by quadrature point, independent of the partition."""
 

@@ -286,6 +286,7 @@ class _Page:
                     return "no (opposite direction)"
                 return "could explain it" if abs(change) >= 0.5 * abs(gap) else "same direction, smaller"
             rows = [[r["choice"], r["EfAf_nN"], r["u_fa_um"], r["u_fa_change"], verdict(r["u_fa_change"])]
+                    if "u_fa_um" in r else [r["choice"], r["EfAf_nN"], "failed", None, r.get("failed", "")[:120]]
                     for r in study["rows"]]
             estimate = study.get("boundary_correction_estimate", {})
             parts += [f"<h3>{html.escape(model)}, h = 10 µm (mesh {html.escape(json.dumps(study.get('mesh')))})</h3>",

@@ -55,7 +55,7 @@ def test_a_rerun_never_mixes_two_runs(shared_tmp):
     MPI.COMM_WORLD.barrier()
     metrics = run_traction(scene(shared_tmp, **{"output.xdmf": False, "loading.total_force": 5.0}), progress=False)
     if MPI.COMM_WORLD.rank == 0:
-        assert sorted(p.name for p in folder.iterdir()) == ["metrics.csv", "metrics.json", "status.json",
+        assert sorted(p.name for p in folder.iterdir()) == ["maps.npz", "metrics.csv", "metrics.json", "status.json",
                                                             "top_surface_profile.csv"]
         saved = json.loads((folder / "metrics.json").read_text())
         assert saved["fa_displacement_mean_um"] == metrics["fa_displacement_mean_um"]

@@ -82,7 +82,6 @@ def main():
     rows, fitted = [], {}
     for choice, both, traction_only, fit in choices(args.model):
         start = time.perf_counter()
-        EfAf = None
         if fit is not None:
             key = json.dumps([both, fit], sort_keys=True)
             if key not in fitted:

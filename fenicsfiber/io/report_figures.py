@@ -48,10 +48,9 @@ def map_grid(panels: dict, field: str, label: str, path: Path, fa_band: tuple[fl
     values = {key: map_values(m, field) for key, m in panels.items()}
     every = np.concatenate(list(values.values()))
     lo, hi = np.percentile(every, [1, 99])  # point loads: a few cells would set the scale
-    if symmetric:
+    if symmetric:  # centred on zero (Δα)
         hi = max(abs(lo), abs(hi))
-        lo = -hi
-    norm = Normalize(vmin=min(lo, 0.0) if not symmetric else lo, vmax=hi)
+    norm = Normalize(vmin=-hi if symmetric else min(lo, 0.0), vmax=hi)
     fig, axes = plt.subplots(len(rows), len(cols), figsize=(4.2 * len(cols), 2.2 * len(rows) + 0.6),
                              squeeze=False, constrained_layout=True)
     for i, row in enumerate(rows):

@@ -157,7 +157,7 @@ class _Page:
         from fenicsfiber.io.pictures import curve_picture
 
         target = np.array(paper.SHEAR_TARGET).T
-        curve_picture({k: v for k, v in self.shear_curves.items()}, self.out / "fig2_shear.png",
+        curve_picture(self.shear_curves, self.out / "fig2_shear.png",
                       "shear strain γ", "shear stress τ (Pa)", "simple shear against the fibrin target",
                       {"fibrin target": target})
         rows = [[label, g, float(np.interp(g, *curve)), t, float(np.interp(g, *curve)) / t - 1]

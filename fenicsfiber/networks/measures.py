@@ -52,11 +52,16 @@ def volume_averaged_stress(deformed, nodal_force, boundary, J: float, rve_side: 
     return np.einsum("bi,bj->ij", deformed[boundary], external) / (J * rve_side**2)
 
 
-def fiber_force_statistics(reference, deformed, fibers, EfAf: float, B: float) -> dict:
-    """Fractions of fibers in tension/compression and force mean, SD, max, min (nN)."""
+def fiber_forces(reference, deformed, fibers, EfAf: float, B: float) -> np.ndarray:
+    """Each fiber's force (nN, tension > 0) at the deformed positions."""
     L = np.linalg.norm(reference[fibers[:, 1]] - reference[fibers[:, 0]], axis=1)
     l = np.linalg.norm(deformed[fibers[:, 1]] - deformed[fibers[:, 0]], axis=1)
-    T = fiber_force(l / L, EfAf, B)
+    return fiber_force(l / L, EfAf, B)
+
+
+def fiber_force_statistics(reference, deformed, fibers, EfAf: float, B: float) -> dict:
+    """Fractions of fibers in tension/compression and force mean, SD, max, min (nN)."""
+    T = fiber_forces(reference, deformed, fibers, EfAf, B)
     return {"tension_fraction": float(np.mean(T > 0)), "compression_fraction": float(np.mean(T < 0)),
             "force_mean": float(T.mean()), "force_sd": float(T.std()),
             "force_max": float(T.max()), "force_min": float(T.min())}

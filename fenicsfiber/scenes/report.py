@@ -228,8 +228,7 @@ class _Page:
                       self._table(["scene", "h µm", "α top", "paper", "Δα top", "paper"], rows))
 
     def _networks(self) -> None:
-        from fenicsfiber.networks.fiber_law import fiber_force
-        from fenicsfiber.networks.measures import fiber_force_statistics
+        from fenicsfiber.networks.measures import fiber_force_statistics, fiber_forces
 
         for scene, hs, _ in self.runs:
             if scene.fibers is None:
@@ -243,9 +242,7 @@ class _Page:
                 frames, loads = saved[f"{name}_frames"], saved[f"{name}_loads"]
                 if len(frames) == 0:
                     continue
-                L = np.linalg.norm(reference[fibers[:, 1]] - reference[fibers[:, 0]], axis=1)
-                forces = [fiber_force(np.linalg.norm(f[fibers[:, 1]] - f[fibers[:, 0]], axis=1) / L, EfAf, B)
-                          for f in frames]
+                forces = [fiber_forces(reference, f, fibers, EfAf, B) for f in frames]
                 views[name] = (reference, frames[-1], fibers, forces[-1])
                 ours = fiber_force_statistics(reference, frames[-1], fibers, EfAf, B)
                 theirs = paper.FIBER_FORCES.get(scene.model, {}).get(name, {})

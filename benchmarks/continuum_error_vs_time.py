@@ -34,13 +34,13 @@ def main():
     parser.add_argument("--output", default=str(REPO / "benchmarks" / "continuum_error_vs_time.json"))
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
-    base = load_scene(REPO / "demos" / "continuum_sweep.toml")
+    base = load_scene(REPO / "demos" / "continuum_sweep.toml", {"preset": "paper"})
     records = []
     for h in args.thickness:
         for level in sorted(args.levels, reverse=True):
             g = base.geometry
             scene = load_scene(REPO / "demos" / "continuum_sweep.toml", {
-                "geometry.thickness": h, "geometry.fine_size": g.fine_size * level,
+                "preset": "paper", "geometry.thickness": h, "geometry.fine_size": g.fine_size * level,
                 "geometry.coarse_size": g.coarse_size * level, "output.xdmf": False, "output.pictures": False,
                 "output.directory": "/tmp/fenicsfiber-benchmark", "solver.volumetric_integration": args.integration,
             })

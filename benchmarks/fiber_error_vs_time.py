@@ -1,7 +1,7 @@
 """Fiber-model traction runs: error against wall time for each accuracy knob, with the
 statistical floor of the network draw.
 
-One knob at a time is moved from the scene's own (paper) settings: load steps, FA
+One knob at a time is moved from the paper's settings (``preset = "paper"``): load steps, FA
 element size, library size, network-solver tolerance and macro (SNES) tolerance.  The
 error of each metric — FA displacement ū_FA, FA σ1 (nodal), Δα over the top block and
 the |u| ≥ 0.9 µm depth — is taken against that knob's tightest value (the other knobs
@@ -55,6 +55,8 @@ def knobs(model: str) -> dict:
         # the skip-solve shortcut (network.solver.skip_tol; 0 = off, the reference): exact
         # to the Newton tolerance by construction (the exact pass), so this measures its cost
         "skip_tol": [(f"{t:g}", {"network.solver.skip_tol": t}) for t in (3e-2, 1e-2, 1e-3, 0.0)],
+        # the knobs combined: the default preset's steps and macro tolerance against the paper's
+        "preset": [("default", {"preset": "default"}), ("paper", {})],
     }
 
 
@@ -66,7 +68,7 @@ QUICK = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "network.count"
 
 def run(model, thickness, name, overrides, work, quick, comm):
     scene_file = REPO / "demos" / f"{model}_traction.toml"
-    base = {"geometry.thickness": thickness, "output.xdmf": False, "output.pictures": False,
+    base = {"preset": "paper", "geometry.thickness": thickness, "output.xdmf": False, "output.pictures": False,
             "output.checkpoint_every": 0, "output.directory": str(work), **(QUICK if quick else {})}
     # the run folder is named by the physics, so that the same run under two names (the
     # library knob's 50, the seeds' default, the steps knob's 55) is run once

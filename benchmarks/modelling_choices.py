@@ -77,7 +77,7 @@ def main():
     parser.add_argument("--draws", type=int, default=3)
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
-    mesh = {"geometry.fine_size": args.fine_size, "geometry.coarse_size": args.coarse_size,
+    mesh = {"preset": "paper", "geometry.fine_size": args.fine_size, "geometry.coarse_size": args.coarse_size,
             "loading.steps": args.steps, "geometry.thickness": 10.0}
     rows, fitted = [], {}
     for choice, both, traction_only, fit in choices(args.model):

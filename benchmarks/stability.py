@@ -34,8 +34,10 @@ from fenicsfiber.scenes.runner import run_traction
 
 REPO = Path(__file__).resolve().parents[1]
 DEMOS = {"continuum": "continuum_sweep.toml", "delaunay": "delaunay_traction.toml", "growth": "growth_traction.toml"}
-COARSE = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 5, "output.xdmf": False,
-          "output.pictures": False}
+# the paper preset: the checks below (step-count invariance, exact scalings) need the tight
+# macro tolerance, not the default preset's 1e-4
+COARSE = {"preset": "paper", "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 5,
+          "output.xdmf": False, "output.pictures": False}
 FIBER_COARSE = {**COARSE, "geometry.thickness": 5.0, "network.count": 6, "loading.steps": 3}
 YEOH = {"C10": 0.130, "C20": 0.120, "C30": 0.125}
 

@@ -1,5 +1,6 @@
 """Networks at quadrature points against a pure-UFL twin of the same constitutive law."""
 
+import dataclasses
 import numpy as np
 import pytest
 import ufl
@@ -214,15 +215,31 @@ def test_network_residual_is_a_function_of_u_alone():
     assert material.update() and material.evaluations == 3  # unchanged u: not evaluated again
 
 
-def test_growth_traction_close_on_one_and_two_ranks():
+@pytest.mark.parametrize("stress_rtol, snes_rtol, u_bound, stress_bound",
+                         [(1e-6, 1e-5, 1e-6, 1e-6), (1e-9, 1e-8, 1e-10, 1e-9)])
+def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rtol, snes_rtol, u_bound,
+                                                                        stress_bound):
     """Growth networks on 1 and 2 ranks.  With every network starting from the committed
-    state the macro residual is a function of u; what still differs is the networks'
-    own convergence: a round-off change of F moves a floppy network's stress by up to its
-    stress_rtol (1e-6), so the bound is 1e-6 (warm starts from the last iterate: 2.4e-6)."""
+    state the macro residual is a function of u; what still differs is where each solve
+    stops: a round-off change of F (another partition's assembly order) can flip a
+    floppy network's stopping test or line search, which moves its stress along the
+    near-flat set of its equilibria.  Measured: at the growth demo's tolerances (1e-6 /
+    1e-5) ū_FA 3.6e-8 and the gel's summed network stress 7.9e-8 apart (warm starts from
+    the last iterate gave 2.4e-6 in ū_FA); at 1e-9 / 1e-8
+    ū_FA 2.7e-11 and the stress 3.6e-10 (twice the time).  Tighter
+    does not help: network force tolerances of 1e-10 gave 8e-9 / 4.9e-8, and a macro
+    tolerance of 1e-10 stalls near 5e-8 of the load whatever the network tolerances —
+    the floor of the networks' non-unique equilibria, not of a tolerance."""
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("compares a 2-rank run with a serial one: run under mpirun -n 2")
     library = growth_library()
-    # the growth demo's macro tolerance: the networks' stress noise stalls Newton near 1e-6 of the load
-    options = dict(options=GROWTH_SOLVER, steps=2, force=3.0, parameters={"petsc_options": {"snes_rtol": 1e-5}})
-    here, _ = fa_displacement(MPI.COMM_WORLD, library, fibers=GROWTH_FIBERS, **options)
-    serial, _ = fa_displacement(MPI.COMM_SELF, library, fibers=GROWTH_FIBERS, **options)
+    solver = dataclasses.replace(GROWTH_SOLVER, stress_rtol=stress_rtol)
+    options = dict(options=solver, steps=2, force=3.0, parameters={"petsc_options": {"snes_rtol": snes_rtol}})
+    here, parallel = fa_displacement(MPI.COMM_WORLD, library, fibers=GROWTH_FIBERS, **options)
+    serial, alone = fa_displacement(MPI.COMM_SELF, library, fibers=GROWTH_FIBERS, **options)
     assert here > 0
-    assert abs(here - serial) <= 1e-6 * serial
+    assert abs(here - serial) <= u_bound * serial
+    # the networks' stress summed over every Gauss point of the gel (partition-independent)
+    total = MPI.COMM_WORLD.allreduce(parallel.material.cauchy_gauss().sum(axis=0), op=MPI.SUM)
+    total_serial = alone.material.cauchy_gauss().sum(axis=0)
+    assert np.abs(total - total_serial).max() <= stress_bound * np.abs(total_serial).max()

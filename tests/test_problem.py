@@ -326,3 +326,40 @@ def test_an_overflowing_reaction_never_makes_the_tolerance_infinite():
     reason = problem._converged(problem._snes, 1, (1.0, 1.0, 1e-3))
     assert reason == PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_NANORINF
     problem.destroy()
+
+
+DESTROY_WITH_A_REFERENCE_ON_ONE_RANK = """
+from mpi4py import MPI
+from fenicsfiber.materials import Yeoh
+from fenicsfiber.mesh import GelGeometry, build_gel_mesh
+from fenicsfiber.problem import HyperelasticProblem, solve_load_path
+from fenicsfiber.problem.loads import gel_traction
+gel = build_gel_mesh(GelGeometry(thickness=6.0, length=30.0, refined_length=18.0, fine_size=1.5, coarse_size=6.0))
+problem = HyperelasticProblem(gel.mesh, Yeoh(), *gel_traction(gel, 6.0))
+solve_load_path(problem, steps=1)  # MUMPS holds a factor now
+if MPI.COMM_WORLD.rank == 0:
+    problem._snes.incRef()  # another holder of the solver, on one rank only
+problem.destroy()
+MPI.COMM_WORLD.barrier()
+print("destroyed on rank", MPI.COMM_WORLD.rank)
+"""
+
+
+def test_destroy_is_collective_whatever_else_holds_the_solver():
+    """A PETSc destroy only drops a reference: where something kept the SNES alive on one
+    rank, the other rank freed MUMPS's factor in a broadcast nobody answered, and the job
+    hung (a 2-rank `compare` did, after a 55-step Delaunay run).  Run in a job of its own
+    under a time limit, so that a regression fails instead of hanging the suite."""
+    import subprocess
+    import sys
+
+    from conftest import REPO, clean_env
+
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("starts its own 2-rank job; run by the serial suite")
+    done = subprocess.run([str(REPO / ".venv" / "bin" / "mpirun"), "-n", "2", sys.executable, "-c",
+                           DESTROY_WITH_A_REFERENCE_ON_ONE_RANK], env=clean_env(), capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert sorted(line for line in done.stdout.splitlines() if line.startswith("destroyed")) == \
+        ["destroyed on rank 0", "destroyed on rank 1"]

@@ -12,6 +12,7 @@ from fenicsfiber.errors import SceneError
 from fenicsfiber.materials import Yeoh
 from fenicsfiber.scenes import load_scene, parse_scene
 from fenicsfiber.scenes.runner import run_scene, run_traction
+from fenicsfiber.scenes.schema import PRESETS
 from fenicsfiber.scenes.sweep import run_sweep
 
 SWEEP = REPO / "demos" / "continuum_sweep.toml"
@@ -27,8 +28,26 @@ def raw(path=SWEEP):
 def test_demo_scenes_load():
     scene = load_scene(SWEEP)
     assert scene.geometry.thickness == 10.0 and scene.sweep_thickness == (10.0, 30.0, 50.0, 200.0)
-    assert isinstance(scene.material, Yeoh) and scene.loading.steps == 55
+    assert isinstance(scene.material, Yeoh) and scene.loading.steps == PRESETS["default"]["steps"]["continuum"]
     assert load_scene(SHEAR).loading.max_shear_strain == 0.5
+
+
+def test_preset_fills_in_only_what_the_scene_leaves_out():
+    default, paper = load_scene(SWEEP), load_scene(SWEEP, {"preset": "paper"})
+    assert (default.loading.steps, default.solver["petsc_options"]["snes_rtol"]) == (5, 1e-4)
+    assert paper.loading.steps == 55 and "snes_rtol" not in paper.solver["petsc_options"]  # the problem's 1e-10
+    given = load_scene(SWEEP, {"preset": "paper", "loading.steps": 7, "solver.petsc_options.snes_rtol": 1e-6})
+    assert (given.loading.steps, given.solver["petsc_options"]["snes_rtol"]) == (7, 1e-6)
+    growth = load_scene(REPO / "demos" / "growth_traction.toml")
+    assert growth.solver["petsc_options"]["snes_rtol"] == 1e-5  # the scene's own value wins
+    # a shear scene's steps are its curve's points: no preset touches them
+    assert load_scene(SHEAR, {"preset": "paper"}).loading == load_scene(SHEAR).loading
+    assert "snes_rtol" not in load_scene(SHEAR).solver["petsc_options"]
+    # the preset is resolved away: the same numbers under another preset are the same run
+    spelled = load_scene(SWEEP, {"preset": "paper", "loading.steps": 5, "solver.petsc_options.snes_rtol": 1e-4})
+    assert spelled.fingerprint == default.fingerprint != paper.fingerprint
+    with pytest.raises(SceneError, match=r"preset must be one of \['default', 'paper'\]"):
+        load_scene(SWEEP, {"preset": "fast"})
 
 
 @pytest.mark.parametrize("key, value, field", [
@@ -158,7 +177,7 @@ def test_fingerprint_normalises_numbers_and_includes_the_code_version(monkeypatc
     from fenicsfiber import provenance
 
     assert load_scene(SWEEP, {"material.C20": 0}).fingerprint == load_scene(SWEEP, {"material.C20": 0.0}).fingerprint
-    assert load_scene(SWEEP, {"loading.steps": 5}).fingerprint != load_scene(SWEEP).fingerprint
+    assert load_scene(SWEEP, {"loading.steps": 7}).fingerprint != load_scene(SWEEP).fingerprint
     before = load_scene(SWEEP).fingerprint
     monkeypatch.setattr(provenance, "code_version", lambda: {"package": "0.1.0", "sources": "edited"})
     assert load_scene(SWEEP).fingerprint != before  # an edit of the code makes saved runs stale

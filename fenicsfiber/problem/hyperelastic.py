@@ -382,5 +382,13 @@ class HyperelasticProblem:
         return tuple(ufl.diff(W, self.F) * self.F.T / J for W in (self.energy_full, self.energy_reduced))
 
     def destroy(self):
+        """Free the PETSc objects (collective).  The solver is reset first, on every rank:
+        a destroy only drops a reference, and where another holder (a deferred wrapper,
+        say) keeps the SNES alive on one rank only, the other rank's real destroy freed
+        MUMPS's factor with a broadcast nobody answered (seen: `compare` on 2 ranks hung
+        after a 55-step Delaunay run, one rank in MatDestroy_MUMPS, the other at the next
+        barrier; tests/test_problem.py holds a reference on one rank to check)."""
+        self._snes.reset()
+        PETSc.garbage_cleanup(self.domain.comm)
         for obj in (self._snes, self._A, self._b, self._x, self._f_ext, self._near_null_space):
             obj.destroy()

@@ -27,6 +27,19 @@ from fenicsfiber.validation import (
 )
 
 MODELS = {"continuum", "growth", "delaunay"}
+
+#: Numerical settings a focal-adhesion (traction) scene may leave to a named preset (a
+#: value the scene gives wins): ``loading.steps`` and the macro ``snes_rtol`` (× the load
+#: scale; None: the problem's own 1e-10).  Shear scenes take none: their steps are the
+#: curve's points, and the fits were made at the problem's tolerance.
+#: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
+#: "paper" (the paper's 55 equal load steps, the tight macro tolerance; ``--set
+#: preset=paper``) was measured for every model and thickness (README, "Error against
+#: run time").
+PRESETS = {
+    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 11}, "snes_rtol": 1e-4},
+    "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None},
+}
 LOADINGS = {"focal_adhesion", "simple_shear"}
 #: Fields without a default, per section (with every parameter of the material type).
 REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},
@@ -55,7 +68,7 @@ def _check_stepping(loading) -> None:
 @dataclasses.dataclass(frozen=True)
 class FocalAdhesionLoading:
     total_force: float = 6.0  # nN, split equally over the FA nodes, in −x
-    steps: int = 55
+    steps: int = 55  # a scene's comes from its preset (PRESETS) unless it gives one
     max_cutbacks: int = 8
 
     def __post_init__(self):
@@ -105,6 +118,7 @@ class Scene:
     sweep_thickness: tuple[float, ...] = ()
     fibers: object = None  # FiberParameters for growth/delaunay models
     network: object = None  # NetworkSpec for growth/delaunay models
+    preset: str = "default"  # the PRESETS entry that filled in the numerics the scene left out
 
     def with_thickness(self, thickness: float) -> "Scene":
         require_positive("sweep.thickness", thickness)
@@ -120,7 +134,9 @@ class Scene:
         """Everything that decides a run's results (not its outputs), resolved (defaults
         spelled out) and normalised (1 and 1.0 alike), with the material's type."""
         physics = provenance.normalised(dataclasses.replace(self, outputs=None, sweep_thickness=()))
-        physics.pop("outputs"), physics.pop("sweep_thickness")
+        # the preset is resolved into loading.steps and solver.petsc_options already: the same
+        # numbers reached by another preset (or written out) are the same run
+        physics.pop("outputs"), physics.pop("sweep_thickness"), physics.pop("preset")
         physics["material_type"] = type(self.material).__name__
         return physics
 
@@ -166,7 +182,7 @@ def _build(section: str, cls, values: dict, required=()):
 DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "delaunay": "full"}
 
 
-def _solver(values: dict, model: str, material) -> dict:
+def _solver(values: dict, model: str, material, snes_rtol: float | None) -> dict:
     allowed = {"volumetric_integration", "petsc_options"}
     unknown = set(values) - allowed
     if unknown:
@@ -178,6 +194,8 @@ def _solver(values: dict, model: str, material) -> dict:
     if not isinstance(options, dict):
         raise SceneError("solver.petsc_options must be a table of PETSc option names to values")
     solver["petsc_options"] = dict(options)
+    if snes_rtol is not None:
+        solver["petsc_options"].setdefault("snes_rtol", snes_rtol)
     return solver
 
 
@@ -195,7 +213,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
         node[leaf] = value
 
     top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep",
-                   "fibers", "network"}
+                   "fibers", "network", "preset"}
     unknown = set(raw) - top_allowed
     if unknown:
         raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
@@ -203,12 +221,16 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
         raise SceneError(f"name must be a folder name (letters, digits, '_', '.', '-', not starting with '.' "
                          f"or '-'; it names the result folder under output.directory), got {raw.get('name')!r}")
     model = require_choice("model", raw.get("model"), MODELS)
+    preset = require_choice("preset", raw.get("preset", "default"), set(PRESETS))
 
     loading_raw = _table(raw, "loading")
     loading_type = require_choice("loading.type", loading_raw.pop("type", None), LOADINGS)
     geometry_raw = _table(raw, "geometry")
     loading_cls, geometry_cls = ((FocalAdhesionLoading, GelGeometry) if loading_type == "focal_adhesion"
                                  else (SimpleShearLoading, BlockGeometry))
+    traction = loading_type == "focal_adhesion"
+    if traction:
+        loading_raw.setdefault("steps", PRESETS[preset]["steps"][model])
     loading = _build("loading", loading_cls, loading_raw, REQUIRED["loading"][loading_type])
     geometry = _build("geometry", geometry_cls, geometry_raw, REQUIRED["geometry"][loading_type])
 
@@ -239,8 +261,9 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
 
     return Scene(
         name=raw["name"], model=model, geometry=geometry, material=material, loading=loading,
-        solver=_solver(_table(raw, "solver", required=False), model, material), outputs=outputs, sweep_thickness=sweep,
-        fibers=fibers, network=network,
+        solver=_solver(_table(raw, "solver", required=False), model, material,
+                       PRESETS[preset]["snes_rtol"] if traction else None), outputs=outputs,
+        sweep_thickness=sweep, fibers=fibers, network=network, preset=preset,
     )
 
 

@@ -123,7 +123,9 @@ def test_skipped_network_solves_leave_the_answer_exact(shared_tmp):
     run without the shortcut to the Newton tolerance, while a share of the solves was skipped."""
     runs = {}
     for tol in (0.0, 0.02):
-        scene = load_scene(DELAUNAY_DEMO, {**DELAUNAY_FAST, "name": f"skip{tol:g}", "output.directory": str(shared_tmp),
+        # the paper preset's macro tolerance (1e-10): "equal" means to the Newton tolerance
+        scene = load_scene(DELAUNAY_DEMO, {**DELAUNAY_FAST, "preset": "paper", "name": f"skip{tol:g}",
+                                           "output.directory": str(shared_tmp),
                                            "output.xdmf": False, "output.pictures": False,
                                            "network.solver.skip_tol": tol})
         runs[tol] = run_traction(scene, MPI.COMM_WORLD, progress=False)

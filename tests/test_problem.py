@@ -262,16 +262,52 @@ def test_tiny_forces_scale_linearly():
 def test_large_force_is_path_independent():
     """10× the cell force on the coarse gel (ū 6.6 µm, 0.4 of 10 × the 6 nN answer: stiffening):
     1, 2 and 5 load steps reach the same state (hyperelastic: the answer may not depend on
-    the load path beyond the tolerance). Beyond about 15× the point-loaded coarse mesh has
-    more than one equilibrium (measured: 90 nN gives 8.1788 µm with 1, 2, 8, 20 steps and
-    8.1157 µm with 3 and 5), and whether 20–30× converges depends on the step and rank
-    counts (README, Stability): that is not tested as path independence."""
+    the load path beyond the tolerance)."""
     coarse = lambda: build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0))  # noqa: E731
     answers = [traction_run(60.0, steps=n, gel=coarse()) for n in (1, 2, 5)]
     assert all(history[-1].load_factor == pytest.approx(1.0) for _, history in answers)
     one, two, five = (u for u, _ in answers)
     assert one < 0.5 * 10 * 1.65  # far into the nonlinear range (6 nN: ū 1.65 µm)
     assert abs(one - five) <= 1e-8 * five and abs(two - five) <= 1e-8 * five
+
+
+def test_saddles_are_rejected_so_the_load_path_does_not_choose_the_answer():
+    """15× the force (90 nN) on the coarse gel: 3 and 5 load steps used to converge to a
+    second equilibrium, ū_FA 8.1157 against the 8.1788 µm of 1, 2, 8, 20 steps.  It is a
+    saddle of the energy (2 negative eigenvalues of the tangent; its total potential is
+    2.04 nN·µm higher), so the solve is now rejected there and the step cut back: every
+    step count reaches the stable state."""
+    coarse = lambda: build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0))  # noqa: E731
+    answers = {n: traction_run(90.0, steps=n, gel=coarse()) for n in (2, 3, 5)}
+    assert all(history[-1].load_factor == pytest.approx(1.0) for _, history in answers.values())
+    assert sum(r.cutbacks for r in answers[3][1]) >= 1  # the saddle was met and left
+    u = {n: value for n, (value, _) in answers.items()}
+    assert abs(u[3] - u[2]) <= 1e-8 * u[2] and abs(u[5] - u[2]) <= 1e-8 * u[2]
+
+
+def test_tangent_inertia_counts_the_negative_eigenvalues():
+    """At the saddle of the test above (reached with the check off), the LDLᵀ inertia
+    against the eigenvalues of the dense free-dof tangent (serial: scipy)."""
+    import scipy.linalg
+
+    from fenicsfiber.problem.inertia import TangentInertia
+
+    gel = build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0), MPI.COMM_SELF)
+    problem = HyperelasticProblem(gel.mesh, Yeoh(), *gel_traction(gel, 90.0), {"reject_saddles": False})
+    solve_load_path(problem, steps=3)
+    A = fem_petsc.assemble_matrix(problem.jacobian_form, bcs=problem.bcs)
+    A.assemble()
+    inertia = TangentInertia(MPI.COMM_SELF)
+    counted = inertia.negative_eigenvalues(A)
+    inertia.destroy()
+    K = A.convert("dense").getDenseArray()  # (in place: after the factorisation)
+    fixed = np.unique(np.concatenate([bc.dof_indices()[0] for bc in problem.bcs]))
+    free = np.setdiff1d(np.arange(K.shape[0]), fixed)
+    eigenvalues = scipy.linalg.eigvalsh(K[np.ix_(free, free)])
+    A.destroy()
+    problem.destroy()
+    assert counted == int((eigenvalues < 0).sum()) == 2  # the saddle of the test above
+    assert eigenvalues[2] > 1e-3 * abs(eigenvalues[0])  # not a near-zero one counted by round-off
 
 
 def test_newton_step_that_inverts_elements_is_damped():

@@ -21,7 +21,9 @@ to the first residual, means nothing here: load steps start from an extrapolated
 Globalisation: before each Newton update the step is halved (up to DAMPING_HALVINGS
 times) while it would invert an element (det F ≤ 0 at a Gauss point or the centre);
 ``diagnosis`` says where it happened.  A quadrature-point material that fails makes the
-residual NaN, and the load step is cut back.
+residual NaN, and the load step is cut back.  With ``reject_saddles`` (default) a
+converged state whose tangent has a negative eigenvalue (``inertia``) is a saddle of
+the energy, not a state of the gel: the solve counts as failed and the step is cut back.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenicsfiber.errors import SceneError
+from fenicsfiber.problem.inertia import TangentInertia
 from fenicsfiber.problem.protocols import LinearisingMaterial, QuadraturePointMaterial, StrainEnergy, UFLStress
 from fenicsfiber.validation import require_choice
 
@@ -65,6 +68,9 @@ def default_parameters() -> dict:
     relative to ‖u‖ (see the module docstring)."""
     return {
         "volumetric_integration": "reduced",
+        # a converged state whose tangent is indefinite is a saddle: rejected (one extra
+        # assembly and LDLᵀ factorisation per load step)
+        "reject_saddles": True,
         "petsc_options_prefix": "fenicsfiber_",
         "petsc_options": {
             "snes_type": "newtonls",
@@ -201,6 +207,7 @@ class HyperelasticProblem:
         self._near_null_space = rigid_body_modes(self.V)
         self._A.setNearNullSpace(self._near_null_space)  # for algebraic multigrid (GAMG); LU ignores it
         self._snes = self._create_snes()
+        self._inertia = TangentInertia(self.domain.comm) if self.parameters["reject_saddles"] else None
 
     # --- SNES --------------------------------------------------------------
     def _create_snes(self):
@@ -353,6 +360,13 @@ class HyperelasticProblem:
             finally:
                 self.material.set_exact(False)
             iterations += more
+        if converged and self._inertia is not None:
+            self._assemble_jacobian(self._snes, self._x, self._A, self._A)  # at the converged state
+            negative = self._inertia.negative_eigenvalues(self._A)
+            if negative:
+                self.diagnosis = (f"Newton converged to a saddle of the energy (the tangent has {negative} "
+                                  "negative eigenvalue(s)), not a stable state")
+                return False, iterations, norm
         return converged, iterations, norm
 
     def _newton(self) -> tuple[bool, int, float]:
@@ -389,6 +403,8 @@ class HyperelasticProblem:
         after a 55-step Delaunay run, one rank in MatDestroy_MUMPS, the other at the next
         barrier; tests/test_problem.py holds a reference on one rank to check)."""
         self._snes.reset()
+        if self._inertia is not None:
+            self._inertia.destroy()
         PETSc.garbage_cleanup(self.domain.comm)
         for obj in (self._snes, self._A, self._b, self._x, self._f_ext, self._near_null_space):
             obj.destroy()

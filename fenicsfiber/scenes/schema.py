@@ -37,7 +37,11 @@ MODELS = {"continuum", "growth", "delaunay"}
 #: preset=paper``) was measured for every model and thickness (README, "Error against
 #: run time").
 PRESETS = {
-    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 11}, "snes_rtol": 1e-4},
+    # growth keeps 55 steps: its networks re-solve from the committed state at every macro
+    # iterate, so a larger step costs more network iterations per solve (measured: 11 steps
+    # at h = 10 µm had not finished their first load step after 23 min on 2 ranks; 1 step
+    # had not finished in 20 min)
+    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 55}, "snes_rtol": 1e-4},
     "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None},
 }
 LOADINGS = {"focal_adhesion", "simple_shear"}

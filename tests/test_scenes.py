@@ -32,6 +32,12 @@ def test_demo_scenes_load():
     assert load_scene(SHEAR).loading.max_shear_strain == 0.5
 
 
+def test_saddle_check_is_on_unless_the_scene_turns_it_off():
+    assert load_scene(SWEEP).solver["reject_saddles"] is True
+    off = load_scene(SWEEP, {"solver.reject_saddles": False})
+    assert off.solver["reject_saddles"] is False and off.fingerprint != load_scene(SWEEP).fingerprint
+
+
 def test_preset_fills_in_only_what_the_scene_leaves_out():
     default, paper = load_scene(SWEEP), load_scene(SWEEP, {"preset": "paper"})
     assert (default.loading.steps, default.solver["petsc_options"]["snes_rtol"]) == (5, 1e-4)
@@ -66,6 +72,7 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     ("solver.volumetric_integration", "half", "solver.volumetric_integration"),
     ("sweep.thickness", [10.0, -1.0], "sweep.thickness"),
     ("output.pictures", "yes", "output.pictures"),
+    ("solver.reject_saddles", "no", "solver.reject_saddles"),
 ])
 def test_bad_scene_names_the_field(key, value, field):
     with pytest.raises(SceneError, match=field.replace(".", r"\.")):

@@ -34,8 +34,8 @@ MODELS = {"continuum", "growth", "delaunay"}
 #: curve's points, and the fits were made at the problem's tolerance.
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
 #: "paper" (the paper's 55 equal load steps, the tight macro tolerance; ``--set
-#: preset=paper``) was measured for every model and thickness (README, "Error against
-#: run time").
+#: preset=paper``) was measured for the continuum and Delaunay at the paper's thicknesses:
+#: at most 3e-4 in ū_FA and σ1_FA (README, "Error against run time").
 PRESETS = {
     # growth keeps 55 steps: its networks re-solve from the committed state at every macro
     # iterate, so a larger step costs more network iterations per solve (measured: 11 steps
@@ -187,13 +187,18 @@ DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "del
 
 
 def _solver(values: dict, model: str, material, snes_rtol: float | None) -> dict:
-    allowed = {"volumetric_integration", "petsc_options"}
+    allowed = {"volumetric_integration", "reject_saddles", "petsc_options"}
     unknown = set(values) - allowed
     if unknown:
         raise SceneError(f"solver: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
     solver = {"volumetric_integration": values.get("volumetric_integration", DEFAULT_VOLUMETRIC_INTEGRATION[model])}
     require_choice("solver.volumetric_integration", solver["volumetric_integration"], {"full", "reduced"})
     check_locking(solver["volumetric_integration"], material.nu)
+    # a converged state with an indefinite tangent is refused (HyperelasticProblem): off only
+    # to save the extra LDLᵀ factorisation per load step on large, iteratively solved gels
+    solver["reject_saddles"] = values.get("reject_saddles", True)
+    if not isinstance(solver["reject_saddles"], bool):
+        raise SceneError(f"solver.reject_saddles must be true or false, got {solver['reject_saddles']!r}")
     options = values.get("petsc_options", {})
     if not isinstance(options, dict):
         raise SceneError("solver.petsc_options must be a table of PETSc option names to values")

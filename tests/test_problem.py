@@ -376,8 +376,9 @@ solve_load_path(problem, steps=1)  # MUMPS holds a factor now
 if MPI.COMM_WORLD.rank == 0:
     problem._snes.incRef()  # another holder of the solver, on one rank only
 problem.destroy()
-MPI.COMM_WORLD.barrier()
-print("destroyed on rank", MPI.COMM_WORLD.rank)
+through = MPI.COMM_WORLD.gather(MPI.COMM_WORLD.rank)  # every rank got past destroy
+if MPI.COMM_WORLD.rank == 0:
+    print("destroyed on ranks", sorted(through))
 """
 
 
@@ -397,5 +398,4 @@ def test_destroy_is_collective_whatever_else_holds_the_solver():
                            DESTROY_WITH_A_REFERENCE_ON_ONE_RANK], env=clean_env(), capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert sorted(line for line in done.stdout.splitlines() if line.startswith("destroyed")) == \
-        ["destroyed on rank 0", "destroyed on rank 1"]
+    assert "destroyed on ranks [0, 1]" in done.stdout.splitlines()

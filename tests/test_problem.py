@@ -19,6 +19,11 @@ def small_gel(thickness=6.0):
                                       fine_size=1.5, coarse_size=6.0))
 
 
+def coarse_gel(comm=None):
+    """The full-size gel on the coarse mesh (fine 1.5 µm, coarse 8 µm)."""
+    return build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0), comm)
+
+
 def whole_boundary_affine(domain, F):
     def dirichlet(V):
         domain.topology.create_connectivity(2, 3)
@@ -263,8 +268,7 @@ def test_large_force_is_path_independent():
     """10× the cell force on the coarse gel (ū 6.6 µm, 0.4 of 10 × the 6 nN answer: stiffening):
     1, 2 and 5 load steps reach the same state (hyperelastic: the answer may not depend on
     the load path beyond the tolerance)."""
-    coarse = lambda: build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0))  # noqa: E731
-    answers = [traction_run(60.0, steps=n, gel=coarse()) for n in (1, 2, 5)]
+    answers = [traction_run(60.0, steps=n, gel=coarse_gel()) for n in (1, 2, 5)]
     assert all(history[-1].load_factor == pytest.approx(1.0) for _, history in answers)
     one, two, five = (u for u, _ in answers)
     assert one < 0.5 * 10 * 1.65  # far into the nonlinear range (6 nN: ū 1.65 µm)
@@ -277,8 +281,7 @@ def test_saddles_are_rejected_so_the_load_path_does_not_choose_the_answer():
     saddle of the energy (2 negative eigenvalues of the tangent; its total potential is
     2.04 nN·µm higher), so the solve is now rejected there and the step cut back: every
     step count reaches the stable state."""
-    coarse = lambda: build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0))  # noqa: E731
-    answers = {n: traction_run(90.0, steps=n, gel=coarse()) for n in (2, 3, 5)}
+    answers = {n: traction_run(90.0, steps=n, gel=coarse_gel()) for n in (2, 3, 5)}
     assert all(history[-1].load_factor == pytest.approx(1.0) for _, history in answers.values())
     assert sum(r.cutbacks for r in answers[3][1]) >= 1  # the saddle was met and left
     u = {n: value for n, (value, _) in answers.items()}
@@ -292,7 +295,7 @@ def test_tangent_inertia_counts_the_negative_eigenvalues():
 
     from fenicsfiber.problem.inertia import TangentInertia
 
-    gel = build_gel_mesh(GelGeometry(fine_size=1.5, coarse_size=8.0), MPI.COMM_SELF)
+    gel = coarse_gel(MPI.COMM_SELF)
     problem = HyperelasticProblem(gel.mesh, Yeoh(), *gel_traction(gel, 90.0), {"reject_saddles": False})
     solve_load_path(problem, steps=3)
     A = fem_petsc.assemble_matrix(problem.jacobian_form, bcs=problem.bcs)

@@ -235,9 +235,9 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     loading_raw = _table(raw, "loading")
     loading_type = require_choice("loading.type", loading_raw.pop("type", None), LOADINGS)
     geometry_raw = _table(raw, "geometry")
-    loading_cls, geometry_cls = ((FocalAdhesionLoading, GelGeometry) if loading_type == "focal_adhesion"
-                                 else (SimpleShearLoading, BlockGeometry))
     traction = loading_type == "focal_adhesion"
+    loading_cls, geometry_cls = ((FocalAdhesionLoading, GelGeometry) if traction
+                                 else (SimpleShearLoading, BlockGeometry))
     if traction:
         loading_raw.setdefault("steps", PRESETS[preset]["steps"][model])
     loading = _build("loading", loading_cls, loading_raw, REQUIRED["loading"][loading_type])
@@ -265,7 +265,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     if not isinstance(thickness, list):
         raise SceneError("sweep.thickness must be a list of thicknesses > 0 (µm)")
     sweep = tuple(require_positive("sweep.thickness", t) for t in thickness)
-    if sweep and loading_type != "focal_adhesion":
+    if sweep and not traction:
         raise SceneError("sweep.thickness needs loading.type = 'focal_adhesion'")
 
     return Scene(

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import itertools
 
-import basix
 import numpy as np
 import ufl
 from dolfinx import fem, mesh as dmesh
@@ -39,6 +38,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenicsfiber.errors import SceneError
+from fenicsfiber.problem.distortion import VolumeChange
 from fenicsfiber.problem.inertia import TangentInertia
 from fenicsfiber.problem.protocols import LinearisingMaterial, QuadraturePointMaterial, StrainEnergy, UFLStress
 from fenicsfiber.validation import require_choice
@@ -53,8 +53,6 @@ ROUNDOFF = 1e3
 STEP_TEST_RESIDUAL = 1e-6
 #: Halvings of a Newton step that would invert an element.
 DAMPING_HALVINGS = 12
-#: det F below which a failure message calls the element crushed (a mesh-distortion limit).
-CRUSHED_J = 0.25
 #: Poisson ratio from which full integration locks (refused; use "reduced").
 LOCKING_NU = 0.499
 
@@ -193,14 +191,10 @@ class HyperelasticProblem:
         self._bc_dofs = bc_dofs[bc_dofs < owned]
         self._load_scale = 0.0
         self._roundoff = 0.0
-        self._cells = np.arange(self.domain.topology.index_map(3).size_local, dtype=np.int32)
-        self._h_max = self.domain.comm.allreduce(
-            float(self.domain.h(3, self._cells).max()) if len(self._cells) else 0.0, op=MPI.MAX)
-        # det F at the Gauss points and the centre (the reduced rule's point)
-        gauss, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
-        self._trial = fem.Function(self.V)
-        self._det = fem.Expression(ufl.det(ufl.Identity(3) + ufl.grad(self._trial)),
-                                   np.vstack([gauss, [[0.5, 0.5, 0.5]]]))
+        self._volume = VolumeChange(self.V, FULL_DEGREE)
+        cells = self._volume.cells
+        self._h_max = self.domain.comm.allreduce(float(self.domain.h(3, cells).max()) if len(cells) else 0.0,
+                                                 op=MPI.MAX)
         self._b = fem_petsc.create_vector(self.V)
         self._x = fem_petsc.create_vector(self.V)
         self._A = fem_petsc.create_matrix(self.jacobian_form)
@@ -292,39 +286,17 @@ class HyperelasticProblem:
         every failed network); a network failure makes the residual NaN instead, and the
         load step is cut back."""
         for _ in range(DAMPING_HALVINGS):
-            x.copy(self._trial.x.petsc_vec)
-            self._trial.x.petsc_vec.axpy(-1.0, y)
-            self._trial.x.scatter_forward()
-            worst, where = self._worst_volume_change()
+            self._volume.set_trial(x, y)
+            worst, where = self._volume.worst()
             if worst > 0.0:
                 return
             self.diagnosis = f"the Newton step inverts elements ({where})"
             y.scale(0.5)
 
-    def _worst_volume_change(self) -> tuple[float, str]:
-        """(min det F over the Gauss points and centres, that value and where its cell is, as
-        text) of the state in ``self._trial`` (collective)."""
-        det = self._det.eval(self.domain, self._cells).reshape(len(self._cells), -1)
-        local = (float(det.min()), self.domain.comm.rank) if det.size else (np.inf, self.domain.comm.rank)
-        worst, rank = self.domain.comm.allreduce(local, op=MPI.MIN)
-        where = None
-        if self.domain.comm.rank == rank:
-            cell = int(np.argmin(det.min(axis=1)))
-            centre = dmesh.compute_midpoints(self.domain, 3, np.array([cell], np.int32))[0]
-            where = (f"min det F = {worst:.3g} in the cell centred at "
-                     f"({centre[0]:.3g}, {centre[1]:.3g}, {centre[2]:.3g}) µm")
-        return worst, self.domain.comm.bcast(where, root=rank)
-
     def describe_state(self) -> str:
-        """The current state's most compressed element (collective): where a load path
-        that cannot go on usually ends, with point loads crushing the elements they act on."""
-        self.u.x.petsc_vec.copy(self._trial.x.petsc_vec)
-        self._trial.x.scatter_forward()
-        worst, text = self._worst_volume_change()
-        if worst < CRUSHED_J:
-            text += (f": elements crushed below {CRUSHED_J:g} of their volume, near the limit of this mesh "
-                     "under concentrated (nodal) loads rather than of the solver's tolerances")
-        return text
+        """The current state's most compressed element (collective), crushed or not."""
+        self._volume.set_trial(self.u.x.petsc_vec)
+        return self._volume.describe()
 
     # --- public ------------------------------------------------------------
     def set_load(self, load_factor: float) -> None:

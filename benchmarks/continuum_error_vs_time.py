@@ -34,7 +34,7 @@ def main():
     parser.add_argument("--output", default=str(REPO / "benchmarks" / "continuum_error_vs_time.json"))
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
-    base = load_scene(REPO / "demos" / "continuum_sweep.toml", {"preset": "paper"})
+    base = load_scene(REPO / "demos" / "continuum_sweep.toml")  # its geometry: the sizes scaled below
     records = []
     for h in args.thickness:
         for level in sorted(args.levels, reverse=True):

@@ -26,6 +26,7 @@ import json
 from pathlib import Path
 
 from fenicsfiber.io.tables import format_table
+from fenicsfiber.scenes.schema import PRESET_FIELDS
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = {"u_FA": "fa_displacement_mean_um", "s1_FA": "fa_principal_stress_nodal_mean_Pa",
@@ -45,8 +46,12 @@ def finished_runs(folder: Path) -> dict[str, dict]:
 def preset_free(metrics: dict) -> dict:
     """The resolved scene without what a preset decides."""
     scene = copy.deepcopy(metrics["scene_resolved"])
-    scene["loading"].pop("steps")
-    scene["solver"]["petsc_options"].pop("snes_rtol", None)
+    for path in PRESET_FIELDS:
+        *parents, leaf = path.split(".")
+        table = scene
+        for key in parents:
+            table = table.get(key, {})
+        table.pop(leaf, None)
     scene.pop("name", None)
     return scene
 

@@ -44,6 +44,9 @@ PRESETS = {
     "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 55}, "snes_rtol": 1e-4},
     "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None},
 }
+#: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
+#: scene under two presets may differ in (benchmarks/preset_comparison.py checks it).
+PRESET_FIELDS = ("loading.steps", "solver.petsc_options.snes_rtol")
 LOADINGS = {"focal_adhesion", "simple_shear"}
 #: Fields without a default, per section (with every parameter of the material type).
 REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},

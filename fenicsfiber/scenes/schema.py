@@ -37,11 +37,10 @@ MODELS = {"continuum", "growth", "delaunay"}
 #: preset=paper``) was measured for the continuum and Delaunay at the paper's thicknesses:
 #: at most 3e-4 in ū_FA and σ1_FA (README, "Error against run time").
 PRESETS = {
-    # growth keeps 55 steps: its networks re-solve from the committed state at every macro
-    # iterate, so a larger step costs more network iterations per solve (measured: 11 steps
-    # at h = 10 µm had not finished their first load step after 23 min on 2 ranks; 1 step
-    # had not finished in 20 min)
-    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 55}, "snes_rtol": 1e-4},
+    # growth too: fewer steps are cheaper although each network solve is longer (measured on
+    # the coarse growth gel, h = 5 µm, 864 networks: 1/2/5/11/55 steps 92/120/175/305/665 s,
+    # ū_FA and σ1_FA within 1.1e-5 of the 55-step answer, Δα within 8.6e-3)
+    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 5}, "snes_rtol": 1e-4},
     "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one

@@ -40,6 +40,12 @@ def require_int(name: str, value, minimum: int = 1) -> int:
     return value
 
 
+def require_bool(name: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise SceneError(f"{name} must be true or false, got {value!r}")
+    return value
+
+
 def require_choice(name: str, value, choices) -> str:
     if value not in choices:
         raise SceneError(f"{name} must be one of {sorted(choices)}, got {value!r}")

@@ -18,9 +18,10 @@ from fenicsfiber import provenance
 from fenicsfiber.errors import SceneError
 from fenicsfiber.materials.continuum import continuum_material
 from fenicsfiber.mesh.gel import GelGeometry
-from fenicsfiber.problem.hyperelastic import check_locking
+from fenicsfiber.problem.hyperelastic import check_locking, default_parameters
 from fenicsfiber.scenes.fiber_model import parse_fiber_sections
 from fenicsfiber.validation import (
+    require_bool,
     require_choice,
     require_int,
     require_positive,
@@ -107,8 +108,7 @@ class Outputs:
         if not isinstance(self.directory, str) or not self.directory:
             raise SceneError(f"output.directory must be a non-empty path string, got {self.directory!r}")
         for name in ("metrics", "stress", "xdmf", "pictures"):
-            if not isinstance(getattr(self, name), bool):
-                raise SceneError(f"output.{name} must be true or false, got {getattr(self, name)!r}")
+            require_bool(f"output.{name}", getattr(self, name))
         require_int("output.checkpoint_every", self.checkpoint_every, minimum=0)
 
 
@@ -198,9 +198,8 @@ def _solver(values: dict, model: str, material, snes_rtol: float | None) -> dict
     check_locking(solver["volumetric_integration"], material.nu)
     # a converged state with an indefinite tangent is refused (HyperelasticProblem): off only
     # to save the extra LDLᵀ factorisation per load step on large, iteratively solved gels
-    solver["reject_saddles"] = values.get("reject_saddles", True)
-    if not isinstance(solver["reject_saddles"], bool):
-        raise SceneError(f"solver.reject_saddles must be true or false, got {solver['reject_saddles']!r}")
+    solver["reject_saddles"] = require_bool("solver.reject_saddles",
+                                            values.get("reject_saddles", default_parameters()["reject_saddles"]))
     options = values.get("petsc_options", {})
     if not isinstance(options, dict):
         raise SceneError("solver.petsc_options must be a table of PETSc option names to values")

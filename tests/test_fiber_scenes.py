@@ -36,6 +36,7 @@ def test_shear_demo_loads():
     ("network.generator", {"spacing": 0.1, "holes": 2}, "network.generator"),
     ("network.generator", {"boundary": "cut"}, "network.generator: Delaunay generator: boundary"),
     ("network.generator", {"margin": 5.0}, r"network.generator: Delaunay generator: margin must be a number in \[0.0, 2.0\]"),
+    ("network.solver", {"predictor": "no"}, "network solver predictor must be true or false"),
     ("material.type", "yeoh", "material.type"),
 ])
 def test_bad_fiber_scene_names_the_field(key, value, field):

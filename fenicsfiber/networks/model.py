@@ -55,6 +55,8 @@ class SolverOptions:
             raise ValueError(f"network solver stress_rtol must be in [0, 1), got {self.stress_rtol}")
         if not (0.0 <= self.skip_tol < 0.1):
             raise ValueError(f"network solver skip_tol must be in [0, 0.1), got {self.skip_tol}")
+        if not isinstance(self.predictor, bool):  # "no" would be truthy: the predictor on
+            raise ValueError(f"network solver predictor must be true or false, got {self.predictor!r}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"network solver max_iterations must be an integer >= 1, got {self.max_iterations}")
 

@@ -45,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     formatter = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(prog="fenicsfiber", description=__doc__, epilog=EPILOG, formatter_class=formatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    parser.set_defaults(verbose=False)  # set by the scene commands' --verbose
 
     def scene_command(name, help_, many=False):
         p = sub.add_parser(name, help=help_, description=help_, epilog=EPILOG, formatter_class=formatter)
@@ -52,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a scene field with a TOML value, e.g. --set geometry.fine_size=1.0")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.add_argument("--verbose", action="store_true",
+                       help="log every macro Newton iterate (residual, tolerance, load scale) to stderr")
         return p
 
     run = scene_command("run", "run one scene")
@@ -92,7 +95,13 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args) -> None:
+    import logging
+
     from mpi4py import MPI
+
+    if args.verbose:
+        logging.basicConfig(format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+        logging.getLogger("fenicsfiber").setLevel(logging.DEBUG)
 
     from fenicsfiber.scenes import load_scene
 

@@ -6,7 +6,7 @@ import pytest
 from conftest import central_difference
 from fenicsfiber.networks import FiberParameters, Network
 from fenicsfiber.networks.library import generate
-from fenicsfiber.networks.stress_measures import cauchy_tangent, first_piola
+from fenicsfiber.networks.stress_measures import cauchy_tangent, first_piola, positive_part
 from fenicsfiber.networks.measures import boundary_forces, microstructure, volume_averaged_stress
 from fenicsfiber.networks.model import (
     CompiledLibrary,
@@ -301,3 +301,25 @@ def test_piola_tangent_of_network_stress(library):
                 pair.append(first_piola(model.evaluate(Fh)[0], dtau, Fh)[0])
             fd = (pair[0] - pair[1]) / (2 * h)
             assert np.allclose(dP[..., k, m], fd, rtol=1e-4, atol=1e-6 * np.abs(dP).max())
+
+
+def test_positive_part_is_the_nearest_positive_semidefinite_tangent():
+    """positive_part(dP) is positive semidefinite, leaves a positive semidefinite (major-
+    symmetric) tangent as it is, and is nearer to an indefinite one, in the Frobenius norm
+    of the 9 × 9 operator, than any other positive semidefinite one (Higham 1988) — checked
+    against positive semidefinite ones near it."""
+    rng = np.random.default_rng(5)
+    G = rng.standard_normal((3, 9, 9))
+    psd = np.einsum("nij,nkj->nik", G, G)
+    assert np.allclose(positive_part(psd.reshape(3, 3, 3, 3, 3)).reshape(3, 9, 9), psd, atol=1e-12)
+    indefinite = psd - 30.0 * np.eye(9)
+    projected = positive_part(indefinite.reshape(3, 3, 3, 3, 3)).reshape(3, 9, 9)
+    assert np.linalg.eigvalsh(projected).min() >= -1e-12 * np.abs(indefinite).max()
+    assert np.linalg.eigvalsh(indefinite).min(axis=1).max() < 0
+    distance = np.linalg.norm(projected - indefinite, axis=(1, 2))
+    for _ in range(200):
+        H = rng.standard_normal((3, 9, 9))
+        H = 0.5 * (H + np.swapaxes(H, 1, 2))
+        values, vectors = np.linalg.eigh(projected + 0.1 * H)  # a nearby one, made semidefinite
+        other = np.einsum("nij,nj,nkj->nik", vectors, np.maximum(values, 0.0), vectors)
+        assert np.all(distance <= np.linalg.norm(other - indefinite, axis=(1, 2)) + 1e-12)

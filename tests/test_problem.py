@@ -154,6 +154,7 @@ class FakeProblem:
 
     max_iterations = 25
     diagnosis = None
+    noise_limited = False
 
     def __init__(self, max_increment):
         self.u = self._U()

@@ -104,7 +104,8 @@ class NetworkStress:
         """Recompute P and dP/dF at the current u; False (on every rank) if any network
         failed.  Each network starts from its committed state, so the result is a function
         of u alone, and a second call at the same u returns the first one's answer."""
-        from fenicsfiber.networks.stress_measures import first_piola
+        from fenicsfiber.networks.kernel import MAX_SADDLE_ESCAPES
+        from fenicsfiber.networks.stress_measures import first_piola, positive_part
 
         started = time.perf_counter()
         F = self.deformation_gradient()
@@ -138,6 +139,17 @@ class NetworkStress:
             return False
         self._sigma = tau / np.linalg.det(F)[:, None, None]
         P, dP = first_piola(tau, dtau, F)
+        # a network the saddle escapes could not bring to a minimum (floppy growth networks
+        # at strains ~1e-7, whose compressed fibers buckle one after the other) is left at a
+        # saddle whose tangent its neighbours' re-solved states do not follow: measured, one
+        # at strain 1.5e-7 had a tangent eigenvalue of −101 kPa where central differences of
+        # the re-solved stress give +102 (the others within 0.6–6 kPa); it made the macro
+        # tangent of the coarse gel with Ef·Af ×100 indefinite (a saddle rejected at every
+        # cut-back), while differences of the assembled residual along that mode gave +353.
+        # Its tangent's positive part serves Newton and the saddle test instead
+        stuck = np.flatnonzero(report.saddle_escapes >= MAX_SADDLE_ESCAPES)
+        if len(stuck):
+            dP[stuck] = positive_part(dP[stuck])
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
         self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
         self._seconds[2] += time.perf_counter() - started

@@ -18,6 +18,14 @@ def first_piola(tau, dtau, F):
     return P, dP
 
 
+def positive_part(dP):
+    """The positive semidefinite part of dP/dF (n, 3, 3, 3, 3) as a 9 × 9 operator: its
+    major-symmetric part with the negative eigenvalues set to zero."""
+    A = np.asarray(dP, float).reshape(-1, 9, 9)
+    values, vectors = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))
+    return np.einsum("nij,nj,nkj->nik", vectors, np.maximum(values, 0.0), vectors).reshape(np.shape(dP))
+
+
 def cauchy_tangent(tau, dtau, F):
     """dσ/dF for σ = τ / J:  dσ/dF = (dτ/dF − τ ⊗ F⁻ᵀ) / J."""
     J = np.linalg.det(F)

@@ -15,8 +15,16 @@ iterate is converged when ‖R‖ ≤ max(snes_atol, snes_rtol·S, floor), where
 load scale (the larger of λ‖f_ext‖ and the reaction norm at the Dirichlet dofs) and
 the floor is the round-off of the assembled residual, ROUNDOFF·ε·‖diag K‖·h_max
 (F = I + ∇u is formed to ε, so each nodal force carries ~ε·K·h); or when the step
-is below snes_stol·‖u‖ with ‖R‖ ≤ STEP_TEST_RESIDUAL·S.  (PETSc's own test, relative
-to the first residual, means nothing here: load steps start from an extrapolated state.)
+is below snes_stol·‖u‖ with ‖R‖ ≤ STEP_TEST_RESIDUAL·S; or, where the residual is not
+resolved that far (``noise_limited``), when it has stagnated (not halved in an iteration)
+below STALL_RESIDUAL·S while the Newton step is below snes_rtol·‖u‖: u is then known to the
+relative tolerance asked for, and further iterations only move it within that.  Floppy growth
+networks need it: their equilibrium is not a smooth function of F (measured on the coarse
+growth gel with Ef·Af ×100 at λ = 1/3: a random change of F of 1e-9 moves the stress of 1 %
+of the networks by more than 7e-3 of itself, up to 5e-2, when the solve stops one minimum
+away), so ‖R‖ stalled at 2–4e-5 of the load scale against snes_rtol 1e-5, with steps of 5e-6
+of ‖u‖, and the load step was cut back until it failed.  (PETSc's own test, relative to the
+first residual, means nothing here: load steps start from an extrapolated state.)
 
 Globalisation: before each Newton update the step is halved (up to DAMPING_HALVINGS
 times) while it would invert an element (det F ≤ 0 at a Gauss point or the centre);
@@ -29,6 +37,7 @@ the energy, not a state of the gel: the solve counts as failed and the step is c
 from __future__ import annotations
 
 import itertools
+import logging
 
 import numpy as np
 import ufl
@@ -51,12 +60,17 @@ REDUCED_TAG = 1
 ROUNDOFF = 1e3
 #: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
 STEP_TEST_RESIDUAL = 1e-6
+#: A stagnated residual (not below STALL_RATIO of the last one) is accepted when the step is
+#: below snes_rtol·‖u‖ and ‖R‖ is below this fraction of the load scale (force balance to 0.1 %).
+STALL_RESIDUAL = 1e-3
+STALL_RATIO = 0.5
 #: Halvings of a Newton step that would invert an element.
 DAMPING_HALVINGS = 12
 #: Poisson ratio from which full integration locks (refused; use "reduced").
 LOCKING_NU = 0.499
 
 _problem_ids = itertools.count()
+_log = logging.getLogger(__name__)
 
 
 def default_parameters() -> dict:
@@ -138,6 +152,9 @@ class HyperelasticProblem:
         self.load_factor = 0.0
         self.bcs, self._update_bcs = dirichlet(self.V)
         self.diagnosis = None  # why the last rejected Newton step was rejected, and where
+        # the last solve converged on its step size with a stagnated residual (module docstring)
+        self.noise_limited = False
+        self._last_fnorm = np.inf
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
@@ -270,12 +287,26 @@ class HyperelasticProblem:
         reason = PETSc.SNES.ConvergedReason
         if not (np.isfinite(fnorm) and np.isfinite(self._load_scale)):  # never a tolerance of inf
             return reason.DIVERGED_FUNCTION_NANORINF
-        _, _, stol, max_it = snes.getTolerances()
+        rtol, _, stol, max_it = snes.getTolerances()
+        stagnated = it > 0 and fnorm > STALL_RATIO * self._last_fnorm
+        self._last_fnorm = fnorm
+        if self.domain.comm.rank == 0:  # `fenicsfiber run --verbose`: why a solve stalls
+            _log.debug("load %.6g Newton %d: |R| %.3e nN, tolerance %.3e (load scale %.3e, round-off %.3e), "
+                       "|du| %.3e um, |u| %.3e um", self.load_factor, it, fnorm, self.tolerance(), self._load_scale,
+                       self._roundoff, ynorm, xnorm)
         if fnorm <= self.tolerance():
             return reason.CONVERGED_FNORM_ABS
         if it > 0 and ynorm <= stol * xnorm and fnorm <= STEP_TEST_RESIDUAL * self._load_scale:
             return reason.CONVERGED_SNORM_RELATIVE
+        if stagnated and ynorm <= rtol * xnorm and fnorm <= STALL_RESIDUAL * self._load_scale:
+            self.noise_limited = True
+            return reason.CONVERGED_SNORM_RELATIVE
         if it >= max_it:
+            if stagnated:
+                self.diagnosis = (f"the residual stagnated at {fnorm:.3e} nN ({fnorm / self._load_scale:.1e} of the "
+                                  f"load scale, tolerance {self.tolerance():.3e}) with Newton steps of "
+                                  f"{ynorm / max(xnorm, 1e-300):.1e} of |u| against snes_rtol {rtol:.1e}: the "
+                                  "stress supplied is not resolved that far")
             return reason.DIVERGED_MAX_IT
         return reason.ITERATING
 
@@ -324,6 +355,7 @@ class HyperelasticProblem:
         """
         self.u.x.petsc_vec.copy(self._x)
         self.diagnosis = None
+        self.noise_limited = False
         converged, iterations, norm = self._newton()
         if converged and isinstance(self.material, LinearisingMaterial) and self.material.linearised_last():
             self.material.set_exact(True)
@@ -338,7 +370,10 @@ class HyperelasticProblem:
             if negative:
                 self.diagnosis = (f"Newton converged to a saddle of the energy (the tangent has {negative} "
                                   "negative eigenvalue(s)), not a stable state")
-                return False, iterations, norm
+                converged = False
+        if not converged and self.domain.comm.rank == 0:
+            _log.debug("load %.6g: solve rejected after %d iterations: %s", self.load_factor, iterations,
+                       self.diagnosis or "no convergence")
         return converged, iterations, norm
 
     def _newton(self) -> tuple[bool, int, float]:

@@ -22,6 +22,8 @@ class LoadStepResult:
     iterations: int
     residual: float
     cutbacks: int
+    # converged on the Newton step with a stagnated residual (HyperelasticProblem.noise_limited)
+    noise_limited: bool = False
 
 
 @dataclasses.dataclass
@@ -93,7 +95,7 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
         previous, previous_increment = saved, trial - load
         load, saved = trial, problem.u.x.array.copy()
         problem.commit()
-        result = LoadStepResult(load, iterations, residual, cuts)
+        result = LoadStepResult(load, iterations, residual, cuts, problem.noise_limited)
         history.append(result)
         cuts = 0
         if iterations < EASY_ITERATIONS:

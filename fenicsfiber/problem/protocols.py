@@ -128,6 +128,7 @@ class LoadSteppedProblem(Protocol):
 
     u: Any  # displacement function: ``u.x.array`` is read and restored
     diagnosis: str | None  # why the last solve's steps were rejected, or None
+    noise_limited: bool  # the last solve converged on its step size, its residual stagnated
     max_iterations: int  # Newton iteration limit of one solve
 
     def set_load(self, load_factor: float) -> None: ...

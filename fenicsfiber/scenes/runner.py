@@ -158,6 +158,8 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
 
     metrics = {"scene": scene.name, "model": scene.model, "scene_fingerprint": scene.fingerprint, "converged": True,
                "load_steps": len(history), "newton_iterations": int(sum(r.iterations for r in history)),
+               # steps accepted on the Newton step size, the residual stagnated above its tolerance
+               "newton_noise_limited_steps": int(sum(r.noise_limited for r in history)),
                "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
                "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
     maps = networks = None

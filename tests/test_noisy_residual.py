@@ -1,0 +1,111 @@
+"""A residual that is resolved only to a noise floor (HyperelasticProblem's stall test).
+
+Floppy growth networks give a stress that is not a smooth function of F: a nearby F may
+end one Newton step more or less, one minimum away.  The stand-in here is a neo-Hookean
+stress supplied at the Gauss points (a QuadraturePointMaterial written in the test: the
+protocol is all a plug-in needs) plus a deterministic noise δ·‖P‖·sin(1e9·F), which no
+Newton step can follow, and the exact tangent of the smooth part."""
+
+import basix
+import basix.ufl
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.materials import NeoHookean
+from fenicsfiber.mesh import GelGeometry, build_gel_mesh
+from fenicsfiber.problem import HyperelasticProblem, solve_load_path
+from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+from fenicsfiber.problem.loads import gel_traction
+from fenicsfiber.problem.protocols import QuadraturePointMaterial
+
+LAW = NeoHookean(G=1.0, nu=0.3)  # kPa; ν far from locking: the whole energy at the 8 points
+
+
+class NoisyGaussPointStress:
+    """P(F) = ∂W/∂F + δ‖∂W/∂F‖ sin(1e9 F) at the 2×2×2 Gauss points, dP/dF of W only."""
+
+    matrix = None
+
+    def __init__(self, domain, noise: float):
+        self.domain, self.noise = domain, noise
+        self.points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+        self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+        cell = domain.basix_cell()
+        space = lambda shape: fem.functionspace(  # noqa: E731
+            domain, basix.ufl.quadrature_element(cell, value_shape=shape, degree=FULL_DEGREE))
+        self._P, self._dP = fem.Function(space((3, 3))), fem.Function(space((3, 3, 3, 3)))
+        self._slots = self._P.function_space.dofmap.list[self.cells].ravel()  # owned cells' points
+
+    def forms(self, u, v, du):
+        F = ufl.variable(ufl.Identity(3) + ufl.grad(u))
+        P = ufl.diff(sum(LAW.energy_parts(F)), F)
+        self._F, self._P_smooth = (fem.Expression(e, self.points) for e in (F, P))
+        self._dP_smooth = fem.Expression(ufl.diff(P, F), self.points)
+        dx = ufl.Measure("dx", domain=self.domain, metadata={"quadrature_degree": FULL_DEGREE})
+        i, j, k, l = ufl.indices(4)
+        tangent = ufl.as_tensor(self._dP[i, j, k, l] * ufl.grad(du)[k, l], (i, j))
+        return ufl.inner(self._P, ufl.grad(v)) * dx, ufl.inner(tangent, ufl.grad(v)) * dx
+
+    def update(self) -> bool:
+        F = self._F.eval(self.domain, self.cells).reshape(-1, 9)
+        P = self._P_smooth.eval(self.domain, self.cells).reshape(-1, 9)
+        size = np.linalg.norm(P, axis=1, keepdims=True)
+        self._P.x.array.reshape(-1, 9)[self._slots] = P + self.noise * size * np.sin(1e9 * F)
+        self._dP.x.array.reshape(-1, 81)[self._slots] = self._dP_smooth.eval(self.domain, self.cells).reshape(-1, 81)
+        return True
+
+    def cauchy_gauss(self):
+        raise NotImplementedError
+
+    def commit(self):
+        pass
+
+    def rollback(self):
+        pass
+
+    def solver_summary(self):
+        return {}
+
+
+def solve(noise, snes_rtol):
+    gel = build_gel_mesh(GelGeometry(thickness=6.0, length=30.0, refined_length=18.0, fine_size=1.5,
+                                     coarse_size=6.0))
+    material = NoisyGaussPointStress(gel.mesh, noise)
+    assert isinstance(material, QuadraturePointMaterial)
+    problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 6.0),
+                                  {"petsc_options": {"snes_rtol": snes_rtol}})
+    try:
+        history = solve_load_path(problem, steps=2, max_cutbacks=1)
+        owned = problem.V.dofmap.index_map.size_local * 3
+        return problem.u.x.array[:owned].copy(), history
+    finally:
+        problem.destroy()
+
+
+def norm(values):
+    return np.sqrt(MPI.COMM_WORLD.allreduce(float(np.sum(values**2)), op=MPI.SUM))
+
+
+@pytest.fixture(scope="module")
+def smooth():
+    u, history = solve(0.0, 1e-10)
+    assert not any(r.noise_limited for r in history)  # a smooth residual meets its tolerance
+    return u
+
+
+def test_noise_limited_solve_is_accepted_on_its_step_and_is_as_accurate_as_asked(smooth):
+    """With noise 1e-6 the residual stalls above 1e-6 of the load: accepted on the step
+    size, and u is within 1e-6·‖u‖ of the noise-free solution (measured: 4.0e-7; the
+    residual stalled at 3e-6 of the load scale, steps of 5e-7 of ‖u‖)."""
+    u, history = solve(1e-6, 1e-6)
+    assert any(r.noise_limited for r in history)
+    assert norm(u - smooth) <= 1e-6 * norm(smooth)
+
+
+def test_a_tolerance_below_the_noise_stops_and_says_the_residual_stagnated():
+    with pytest.raises(ConvergenceError, match="the residual stagnated at .* not resolved that far"):
+        solve(1e-6, 1e-10)

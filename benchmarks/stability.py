@@ -39,6 +39,9 @@ DEMOS = {"continuum": "continuum_sweep.toml", "delaunay": "delaunay_traction.tom
 COARSE = {"preset": "paper", "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 5,
           "output.xdmf": False, "output.pictures": False}
 FIBER_COARSE = {**COARSE, "geometry.thickness": 5.0, "network.count": 6, "loading.steps": 3}
+#: Two fiber runs of one equilibrium in scaled units agree to twice the demos' macro snes_rtol
+#: (1e-5): each is accurate to it, and the floppy growth networks' equilibria are not unique.
+FIBER_SCALING_BOUND = 2e-5
 YEOH = {"C10": 0.130, "C20": 0.120, "C30": 0.125}
 
 
@@ -70,6 +73,10 @@ def fiber_cases():
         for name, over in (("default", {}), ("force x10", {"loading.total_force": 60.0}),
                            (f"B -> {stiff_B:g}", {"fibers.B": stiff_B}),
                            ("EfAf x100", {"fibers.EfAf": 100 * demo.fibers.EfAf}),
+                           # the same equilibrium in units 100x smaller: every force of the
+                           # fibers and the matrix and the load scale together (exact scaling)
+                           ("force and matrix G /100", {"loading.total_force": demo.loading.total_force / 100,
+                                                        "material.G": demo.material.G / 100}),
                            ("matrix G x0.1", {"material.G": 0.1 * demo.material.G})):
             out.append((model, name, {**FIBER_COARSE, **over}))
     return out
@@ -119,6 +126,9 @@ def checks(records):
         relative(case, "force x30", bound=1e-8, what="step-count invariance")
     for case in ("1 step", "55 steps"):
         relative(case, "default", bound=1e-8, what="step-count invariance")
+    for model in ("delaunay", "growth"):
+        relative("EfAf x100", "force and matrix G /100", bound=FIBER_SCALING_BOUND, model=model,
+                 what="Ef·Af ×100 = force and matrix ÷100")
     refused = by.get(("continuum", "nu 0.4999 full"), {})
     if refused:
         out.append(("continuum: nu 0.4999 full", "refused (locks)", refused["status"], refused["status"] == "refused"))

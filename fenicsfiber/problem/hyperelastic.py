@@ -23,7 +23,8 @@ networks need it: their equilibrium is not a smooth function of F (measured on t
 growth gel with Ef·Af ×100 at λ = 1/3: a random change of F of 1e-9 moves the stress of 1 %
 of the networks by more than 7e-3 of itself, up to 5e-2, when the solve stops one minimum
 away), so ‖R‖ stalled at 2–4e-5 of the load scale against snes_rtol 1e-5, with steps of 5e-6
-of ‖u‖, and the load step was cut back until it failed.  (PETSc's own test, relative to the
+of ‖u‖, and the load step was cut back until it failed; on the paper mesh (h = 10 µm) the
+growth demo's first step stalled at 1.4e-3 of it, with steps of 4e-5 of ‖u‖.  (PETSc's own test, relative to the
 first residual, means nothing here: load steps start from an extrapolated state.)
 
 Globalisation: before each Newton update the step is halved (up to DAMPING_HALVINGS
@@ -61,8 +62,9 @@ ROUNDOFF = 1e3
 #: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
 STEP_TEST_RESIDUAL = 1e-6
 #: A stagnated residual (not below STALL_RATIO of the last one) is accepted when the step is
-#: below snes_rtol·‖u‖ and ‖R‖ is below this fraction of the load scale (force balance to 0.1 %).
-STALL_RESIDUAL = 1e-3
+#: below snes_rtol·‖u‖ and ‖R‖ is below this fraction of the load scale (measured floor of the
+#: growth networks on the paper mesh, h = 10 µm, 6608 networks: 1.4e-3 of it at λ 0.2).
+STALL_RESIDUAL = 1e-2
 STALL_RATIO = 0.5
 #: Halvings of a Newton step that would invert an element.
 DAMPING_HALVINGS = 12

@@ -44,8 +44,9 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     assert paper.loading.steps == 55 and "snes_rtol" not in paper.solver["petsc_options"]  # the problem's 1e-10
     given = load_scene(SWEEP, {"preset": "paper", "loading.steps": 7, "solver.petsc_options.snes_rtol": 1e-6})
     assert (given.loading.steps, given.solver["petsc_options"]["snes_rtol"]) == (7, 1e-6)
-    growth = load_scene(REPO / "demos" / "growth_traction.toml")
-    assert growth.solver["petsc_options"]["snes_rtol"] == 1e-5  # the scene's own value wins
+    growth = load_scene(REPO / "demos" / "growth_traction.toml", {"preset": "paper"})
+    assert growth.loading.steps == 55
+    assert growth.solver["petsc_options"]["snes_rtol"] == 1e-4  # the scene's own value wins
     # a shear scene's steps are its curve's points: no preset touches them
     assert load_scene(SHEAR, {"preset": "paper"}).loading == load_scene(SHEAR).loading
     assert "snes_rtol" not in load_scene(SHEAR).solver["petsc_options"]

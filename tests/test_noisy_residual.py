@@ -58,6 +58,9 @@ class NoisyGaussPointStress:
         self._dP.x.array.reshape(-1, 81)[self._slots] = self._dP_smooth.eval(self.domain, self.cells).reshape(-1, 81)
         return True
 
+    def stability_tangent(self, on):
+        pass
+
     def cauchy_gauss(self):
         raise NotImplementedError
 

@@ -86,6 +86,7 @@ class NetworkStress:
         self._linearise = None
         self._linearised_last = False  # the last update linearised some point (on some rank)
         self._evaluated_F = None  # F of the last update (the micro state is a function of it)
+        self._stuck = (np.zeros(0, np.int64), np.zeros((0, 81)), np.zeros((0, 81)))
         self._evaluated_ok = False
 
     # --- forms ---------------------------------------------------------------
@@ -139,6 +140,8 @@ class NetworkStress:
             return False
         self._sigma = tau / np.linalg.det(F)[:, None, None]
         P, dP = first_piola(tau, dtau, F)
+        self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
+        self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
         # a network the saddle escapes could not bring to a minimum (floppy growth networks
         # at strains ~1e-7, whose compressed fibers buckle one after the other) is left at a
         # saddle whose tangent its neighbours' re-solved states do not follow: measured, one
@@ -146,14 +149,18 @@ class NetworkStress:
         # the re-solved stress give +102 (the others within 0.6–6 kPa); it made the macro
         # tangent of the coarse gel with Ef·Af ×100 indefinite (a saddle rejected at every
         # cut-back), while differences of the assembled residual along that mode gave +353.
-        # Its tangent's positive part serves Newton and the saddle test instead
+        # The saddle test reads the positive part of its tangent; Newton keeps the exact one
+        # (with the positive part there too, 1- and 2-rank ū_FA went 2.7e-11 → 1.7e-10 apart)
         stuck = np.flatnonzero(report.saddle_escapes >= MAX_SADDLE_ESCAPES)
-        if len(stuck):
-            dP[stuck] = positive_part(dP[stuck])
-        self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
-        self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
+        self._stuck = (self._slots[stuck], dP[stuck].reshape(-1, 81), positive_part(dP[stuck]).reshape(-1, 81))
         self._seconds[2] += time.perf_counter() - started
         return True
+
+    def stability_tangent(self, on: bool) -> None:
+        """The Jacobian forms read the tangent for the saddle test (True: the positive part at
+        the networks left at a saddle) or Newton's (False)."""
+        slots, exact, stable = self._stuck
+        self._dP.x.array.reshape(-1, 81)[slots] = stable if on else exact
 
     # --- LinearisingMaterial (SolverOptions.skip_tol) -------------------------
     def linearised_last(self) -> bool:

@@ -19,11 +19,15 @@ def first_piola(tau, dtau, F):
 
 
 def positive_part(dP):
-    """The positive semidefinite part of dP/dF (n, 3, 3, 3, 3) as a 9 × 9 operator: its
-    major-symmetric part with the negative eigenvalues set to zero."""
-    A = np.asarray(dP, float).reshape(-1, 9, 9)
+    """dP/dF (n, 3, 3, 3, 3) as 9 × 9 operators, each whose major-symmetric part has a
+    negative eigenvalue replaced by that part's positive semidefinite part (the negative
+    eigenvalues set to zero); the others as they are."""
+    A = np.array(dP, float).reshape(-1, 9, 9)
     values, vectors = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))
-    return np.einsum("nij,nj,nkj->nik", vectors, np.maximum(values, 0.0), vectors).reshape(np.shape(dP))
+    negative = values[:, 0] < 0.0
+    A[negative] = np.einsum("nij,nj,nkj->nik", vectors[negative], np.maximum(values[negative], 0.0),
+                            vectors[negative])
+    return A.reshape(np.shape(dP))
 
 
 def cauchy_tangent(tau, dtau, F):

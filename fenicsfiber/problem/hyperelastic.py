@@ -367,7 +367,12 @@ class HyperelasticProblem:
                 self.material.set_exact(False)
             iterations += more
         if converged and self._inertia is not None:
+            supplied = isinstance(self.material, QuadraturePointMaterial)
+            if supplied:
+                self.material.stability_tangent(True)
             self._assemble_jacobian(self._snes, self._x, self._A, self._A)  # at the converged state
+            if supplied:
+                self.material.stability_tangent(False)
             negative = self._inertia.negative_eigenvalues(self._A)
             if negative:
                 self.diagnosis = (f"Newton converged to a saddle of the energy (the tangent has {negative} "

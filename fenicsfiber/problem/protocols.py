@@ -80,6 +80,10 @@ class QuadraturePointMaterial(Protocol):
         """Evaluate at the current u; False, on every rank, when any point failed or
         F is inadmissible (det F ≤ 0).  Repeated calls at an unchanged u are free."""
 
+    def stability_tangent(self, on: bool) -> None:
+        """Let the Jacobian forms read the tangent that decides whether a converged state is
+        stable (on) or Newton's (off), after ``update``; the same where the model has one."""
+
     def cauchy_gauss(self) -> np.ndarray:
         """Cauchy stress (kPa) of the microscale part at the Gauss points, (cells·8, 3, 3)."""
 

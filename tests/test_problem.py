@@ -362,8 +362,8 @@ def test_an_overflowing_reaction_never_makes_the_tolerance_infinite():
     gel = small_gel()
     dirichlet, loads = gel_traction(gel, 6.0)
     problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads)
-    problem._load_scale = np.inf
-    reason = problem._converged(problem._snes, 1, (1.0, 1.0, 1e-3))
+    problem._convergence.load_scale = np.inf
+    reason = problem._convergence(problem._snes, 1, (1.0, 1.0, 1e-3))
     assert reason == PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_NANORINF
     problem.destroy()
 

@@ -10,22 +10,8 @@ the same subdomain, so the reduced integral lives on its own subdomain tag (1)
 while the fully integrated part uses the default "everywhere" domain; the tests
 check the assembled residual and Jacobian against the parts assembled apart.
 
-Convergence means the same thing whatever the units, stiffness or load: a Newton
-iterate is converged when ‖R‖ ≤ max(snes_atol, snes_rtol·S, floor), where S is the
-load scale (the larger of λ‖f_ext‖ and the reaction norm at the Dirichlet dofs) and
-the floor is the round-off of the assembled residual, ROUNDOFF·ε·‖diag K‖·h_max
-(F = I + ∇u is formed to ε, so each nodal force carries ~ε·K·h); or when the step
-is below snes_stol·‖u‖ with ‖R‖ ≤ STEP_TEST_RESIDUAL·S; or, where the residual is not
-resolved that far (``noise_limited``), when it has stagnated (not halved in an iteration)
-below STALL_RESIDUAL·S while the Newton step is below snes_rtol·‖u‖: u is then known to the
-relative tolerance asked for, and further iterations only move it within that.  Floppy growth
-networks need it: their equilibrium is not a smooth function of F (measured on the coarse
-growth gel with Ef·Af ×100 at λ = 1/3: a random change of F of 1e-9 moves the stress of 1 %
-of the networks by more than 7e-3 of itself, up to 5e-2, when the solve stops one minimum
-away), so ‖R‖ stalled at 2–4e-5 of the load scale against snes_rtol 1e-5, with steps of 5e-6
-of ‖u‖, and the load step was cut back until it failed; on the paper mesh (h = 10 µm) the
-growth demo's first step stalled at 1.4e-3 of it, with steps of 4e-5 of ‖u‖.  (PETSc's own test, relative to the
-first residual, means nothing here: load steps start from an extrapolated state.)
+Convergence means the same thing whatever the units, stiffness or load, and a residual
+resolved only to the microscale's noise is accepted on its Newton step: ``convergence``.
 
 Globalisation: before each Newton update the step is halved (up to DAMPING_HALVINGS
 times) while it would invert an element (det F ≤ 0 at a Gauss point or the centre);
@@ -48,6 +34,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenicsfiber.errors import SceneError
+from fenicsfiber.problem.convergence import ScaledConvergence
 from fenicsfiber.problem.distortion import VolumeChange
 from fenicsfiber.problem.inertia import TangentInertia
 from fenicsfiber.problem.protocols import LinearisingMaterial, QuadraturePointMaterial, StrainEnergy, UFLStress
@@ -57,15 +44,6 @@ from fenicsfiber.validation import require_choice
 FULL_DEGREE = 2
 REDUCED_TAG = 1
 
-#: Safety factor of the residual's round-off floor over ε·‖diag K‖·h_max.
-ROUNDOFF = 1e3
-#: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
-STEP_TEST_RESIDUAL = 1e-6
-#: A stagnated residual (not below STALL_RATIO of the last one) is accepted when the step is
-#: below snes_rtol·‖u‖ and ‖R‖ is below this fraction of the load scale (measured floor of the
-#: growth networks on the paper mesh, h = 10 µm, 6608 networks: 1.4e-3 of it at λ 0.2).
-STALL_RESIDUAL = 1e-2
-STALL_RATIO = 0.5
 #: Halvings of a Newton step that would invert an element.
 DAMPING_HALVINGS = 12
 #: Poisson ratio from which full integration locks (refused; use "reduced").
@@ -154,9 +132,6 @@ class HyperelasticProblem:
         self.load_factor = 0.0
         self.bcs, self._update_bcs = dirichlet(self.V)
         self.diagnosis = None  # why the last rejected Newton step was rejected, and where
-        # the last solve converged on its step size with a stagnated residual (module docstring)
-        self.noise_limited = False
-        self._last_fnorm = np.inf
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
@@ -208,12 +183,10 @@ class HyperelasticProblem:
         bc_dofs = [bc.dof_indices()[0] for bc in self.bcs]
         bc_dofs = np.unique(np.concatenate(bc_dofs)) if bc_dofs else np.zeros(0, np.int32)
         self._bc_dofs = bc_dofs[bc_dofs < owned]
-        self._load_scale = 0.0
-        self._roundoff = 0.0
         self._volume = VolumeChange(self.V, FULL_DEGREE)
         cells = self._volume.cells
-        self._h_max = self.domain.comm.allreduce(float(self.domain.h(3, cells).max()) if len(cells) else 0.0,
-                                                 op=MPI.MAX)
+        h_max = self.domain.comm.allreduce(float(self.domain.h(3, cells).max()) if len(cells) else 0.0, op=MPI.MAX)
+        self._convergence = ScaledConvergence(self.domain.comm, h_max)
         self._b = fem_petsc.create_vector(self.V)
         self._x = fem_petsc.create_vector(self.V)
         self._A = fem_petsc.create_matrix(self.jacobian_form)
@@ -242,7 +215,7 @@ class HyperelasticProblem:
         finally:
             for key in self.parameters["petsc_options"]:
                 opts.delValue(f"{prefix}{key}")
-        snes.setConvergenceTest(self._converged)
+        snes.setConvergenceTest(self._convergence)
         snes.setLineSearchPreCheck(self._damp_step)
         return snes
 
@@ -261,9 +234,9 @@ class HyperelasticProblem:
         fem_petsc.assemble_vector(b, self.residual_form)
         fem_petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], alpha=-1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        with np.errstate(over="ignore", invalid="ignore"):  # a wild iterate: caught in _converged
+        with np.errstate(over="ignore", invalid="ignore"):  # a wild iterate: caught by the convergence test
             reaction = self.domain.comm.allreduce(float(np.sum(b.array_r[self._bc_dofs] ** 2)), op=MPI.SUM)
-        self._load_scale = max(abs(self.load_factor) * self._f_ext_norm, np.sqrt(reaction))
+        self._convergence.load_scale = max(abs(self.load_factor) * self._f_ext_norm, np.sqrt(reaction))
         b.axpy(-self.load_factor, self._f_ext)
         fem_petsc.set_bc(b, self.bcs, x, -1.0)
 
@@ -272,7 +245,7 @@ class HyperelasticProblem:
         fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
         A.assemble()
         diagonal = A.getDiagonal()
-        self._roundoff = ROUNDOFF * np.finfo(float).eps * diagonal.norm() * self._h_max
+        self._convergence.roundoff_from(diagonal.norm())
         diagonal.destroy()
 
     @property
@@ -281,36 +254,13 @@ class HyperelasticProblem:
 
     def tolerance(self) -> float:
         """The residual norm (nN) below which the current Newton solve counts as converged."""
-        rtol, atol, _, _ = self._snes.getTolerances()
-        return max(atol, rtol * self._load_scale, self._roundoff)
+        return self._convergence.tolerance(self._snes)
 
-    def _converged(self, snes, it, norms):
-        xnorm, ynorm, fnorm = norms
-        reason = PETSc.SNES.ConvergedReason
-        if not (np.isfinite(fnorm) and np.isfinite(self._load_scale)):  # never a tolerance of inf
-            return reason.DIVERGED_FUNCTION_NANORINF
-        rtol, _, stol, max_it = snes.getTolerances()
-        stagnated = it > 0 and fnorm > STALL_RATIO * self._last_fnorm
-        self._last_fnorm = fnorm
-        if self.domain.comm.rank == 0:  # `fenicsfiber run --verbose`: why a solve stalls
-            _log.debug("load %.6g Newton %d: |R| %.3e nN, tolerance %.3e (load scale %.3e, round-off %.3e), "
-                       "|du| %.3e um, |u| %.3e um", self.load_factor, it, fnorm, self.tolerance(), self._load_scale,
-                       self._roundoff, ynorm, xnorm)
-        if fnorm <= self.tolerance():
-            return reason.CONVERGED_FNORM_ABS
-        if it > 0 and ynorm <= stol * xnorm and fnorm <= STEP_TEST_RESIDUAL * self._load_scale:
-            return reason.CONVERGED_SNORM_RELATIVE
-        if stagnated and ynorm <= rtol * xnorm and fnorm <= STALL_RESIDUAL * self._load_scale:
-            self.noise_limited = True
-            return reason.CONVERGED_SNORM_RELATIVE
-        if it >= max_it:
-            if stagnated:
-                self.diagnosis = (f"the residual stagnated at {fnorm:.3e} nN ({fnorm / self._load_scale:.1e} of the "
-                                  f"load scale, tolerance {self.tolerance():.3e}) with Newton steps of "
-                                  f"{ynorm / max(xnorm, 1e-300):.1e} of |u| against snes_rtol {rtol:.1e}: the "
-                                  "stress supplied is not resolved that far")
-            return reason.DIVERGED_MAX_IT
-        return reason.ITERATING
+    @property
+    def noise_limited(self) -> bool:
+        """The last solve converged on its Newton step, its residual stagnated above its
+        tolerance (``convergence``)."""
+        return self._convergence.noise_limited
 
     def _damp_step(self, x, y):
         """Halve the Newton step y (the update is x − y) while the new iterate would invert
@@ -334,7 +284,7 @@ class HyperelasticProblem:
     # --- public ------------------------------------------------------------
     def set_load(self, load_factor: float) -> None:
         """Set the load factor λ ∈ [0, 1] of point loads and prescribed displacements."""
-        self.load_factor = float(load_factor)
+        self.load_factor = self._convergence.load_factor = float(load_factor)
         self._update_bcs(self.load_factor)
 
     def commit(self) -> None:
@@ -357,7 +307,7 @@ class HyperelasticProblem:
         """
         self.u.x.petsc_vec.copy(self._x)
         self.diagnosis = None
-        self.noise_limited = False
+        self._convergence.start()
         converged, iterations, norm = self._newton()
         if converged and isinstance(self.material, LinearisingMaterial) and self.material.linearised_last():
             self.material.set_exact(True)
@@ -370,14 +320,18 @@ class HyperelasticProblem:
             supplied = isinstance(self.material, QuadraturePointMaterial)
             if supplied:
                 self.material.stability_tangent(True)
-            self._assemble_jacobian(self._snes, self._x, self._A, self._A)  # at the converged state
-            if supplied:
-                self.material.stability_tangent(False)
+            try:
+                self._assemble_jacobian(self._snes, self._x, self._A, self._A)  # at the converged state
+            finally:
+                if supplied:
+                    self.material.stability_tangent(False)
             negative = self._inertia.negative_eigenvalues(self._A)
             if negative:
                 self.diagnosis = (f"Newton converged to a saddle of the energy (the tangent has {negative} "
                                   "negative eigenvalue(s)), not a stable state")
                 converged = False
+        if not converged and self._convergence.stall:
+            self.diagnosis = self._convergence.stall
         if not converged and self.domain.comm.rank == 0:
             _log.debug("load %.6g: solve rejected after %d iterations: %s", self.load_factor, iterations,
                        self.diagnosis or "no convergence")

@@ -88,7 +88,7 @@ class ScaledConvergence:
             self.noise_limited = True
             return reason.CONVERGED_SNORM_RELATIVE
         if it >= max_it:
-            if stagnated:
+            if stagnated and fnorm <= STALL_RESIDUAL * self.load_scale:  # (above it: not noise)
                 self.stall = (f"the residual stagnated at {fnorm:.3e} nN ({fnorm / self.load_scale:.1e} of the "
                               f"load scale, tolerance {tolerance:.3e}) with Newton steps of "
                               f"{ynorm / max(xnorm, 1e-300):.1e} of |u| against snes_rtol {rtol:.1e}: the "

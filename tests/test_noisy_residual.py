@@ -74,13 +74,13 @@ class NoisyGaussPointStress:
         return {}
 
 
-def solve(noise, snes_rtol):
+def solve(noise, snes_rtol, max_iterations=25):
     gel = build_gel_mesh(GelGeometry(thickness=6.0, length=30.0, refined_length=18.0, fine_size=1.5,
                                      coarse_size=6.0))
     material = NoisyGaussPointStress(gel.mesh, noise)
     assert isinstance(material, QuadraturePointMaterial)
     problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 6.0),
-                                  {"petsc_options": {"snes_rtol": snes_rtol}})
+                                  {"petsc_options": {"snes_rtol": snes_rtol, "snes_max_it": max_iterations}})
     try:
         history = solve_load_path(problem, steps=2, max_cutbacks=1)
         owned = problem.V.dofmap.index_map.size_local * 3
@@ -111,4 +111,4 @@ def test_noise_limited_solve_is_accepted_on_its_step_and_is_as_accurate_as_asked
 
 def test_a_tolerance_below_the_noise_stops_and_says_the_residual_stagnated():
     with pytest.raises(ConvergenceError, match="the residual stagnated at .* not resolved that far"):
-        solve(1e-6, 1e-10)
+        solve(1e-6, 1e-10, max_iterations=8)  # it stagnates from the 3rd iteration on

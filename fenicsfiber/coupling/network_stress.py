@@ -86,7 +86,8 @@ class NetworkStress:
         self._linearise = None
         self._linearised_last = False  # the last update linearised some point (on some rank)
         self._evaluated_F = None  # F of the last update (the micro state is a function of it)
-        self._stuck = (np.zeros(0, np.int64), np.zeros((0, 81)), np.zeros((0, 81)))
+        self._stuck = np.zeros(0, np.int64)  # slots of the networks left at a saddle, last update
+        self._exact_stuck = None  # their exact tangent while the saddle test reads the other
         self._evaluated_ok = False
 
     # --- forms ---------------------------------------------------------------
@@ -106,7 +107,7 @@ class NetworkStress:
         failed.  Each network starts from its committed state, so the result is a function
         of u alone, and a second call at the same u returns the first one's answer."""
         from fenicsfiber.networks.kernel import MAX_SADDLE_ESCAPES
-        from fenicsfiber.networks.stress_measures import first_piola, positive_part
+        from fenicsfiber.networks.stress_measures import first_piola
 
         started = time.perf_counter()
         F = self.deformation_gradient()
@@ -151,16 +152,22 @@ class NetworkStress:
         # cut-back), while differences of the assembled residual along that mode gave +353.
         # The saddle test reads the positive part of its tangent; Newton keeps the exact one
         # (with the positive part there too, 1- and 2-rank ū_FA went 2.7e-11 → 1.7e-10 apart)
-        stuck = np.flatnonzero(report.saddle_escapes >= MAX_SADDLE_ESCAPES)
-        self._stuck = (self._slots[stuck], dP[stuck].reshape(-1, 81), positive_part(dP[stuck]).reshape(-1, 81))
+        self._stuck = self._slots[report.saddle_escapes >= MAX_SADDLE_ESCAPES]
         self._seconds[2] += time.perf_counter() - started
         return True
 
     def stability_tangent(self, on: bool) -> None:
         """The Jacobian forms read the tangent for the saddle test (True: the positive part at
         the networks left at a saddle) or Newton's (False)."""
-        slots, exact, stable = self._stuck
-        self._dP.x.array.reshape(-1, 81)[slots] = stable if on else exact
+        from fenicsfiber.networks.stress_measures import positive_part
+
+        dP = self._dP.x.array.reshape(-1, 81)
+        if on:  # once per load step (the saddle test), not at every update
+            self._exact_stuck = dP[self._stuck].copy()
+            dP[self._stuck] = positive_part(self._exact_stuck.reshape(-1, 3, 3, 3, 3)).reshape(-1, 81)
+        elif self._exact_stuck is not None:
+            dP[self._stuck] = self._exact_stuck
+            self._exact_stuck = None
 
     # --- LinearisingMaterial (SolverOptions.skip_tol) -------------------------
     def linearised_last(self) -> bool:

@@ -226,10 +226,11 @@ def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rt
     near-flat set of its equilibria.  Measured: at the growth demo's tolerances (1e-6 /
     1e-5) ū_FA 3.6e-8 and the gel's summed network stress 7.9e-8 apart (warm starts from
     the last iterate gave 2.4e-6 in ū_FA); at 1e-9 / 1e-8
-    ū_FA 2.7e-11 and the stress 3.6e-10 (twice the time).  Tighter
-    does not help: network force tolerances of 1e-10 gave 8e-9 / 4.9e-8, and a macro
-    tolerance of 1e-10 stalls near 5e-8 of the load whatever the network tolerances —
-    the floor of the networks' non-unique equilibria, not of a tolerance."""
+    ū_FA 2.7e-11 and the stress 3.6e-10 (σ1_FA 1.6e-10; twice the time).  Tighter
+    does not help: network force tolerances of 1e-10 gave 8e-9 / 4.9e-8, stress_rtol
+    1e-10 / 1e-11 with snes_rtol 1e-9 3.2e-8 / 2.1e-11 in ū_FA (a cut-back on one side
+    only, then another branch), and a macro tolerance of 1e-10 stagnates at 2–4e-7 of the
+    load — the floor of the networks' non-unique equilibria, not of a tolerance."""
     if MPI.COMM_WORLD.size == 1:
         pytest.skip("compares a 2-rank run with a serial one: run under mpirun -n 2")
     library = growth_library()

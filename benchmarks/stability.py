@@ -9,7 +9,7 @@ and an independent check where one exists:
   (FA displacement equal to ≤ 1e-8), and stiffness ×k equals force ÷k exactly;
 - linear scaling at small load: u/f at two small forces agree to ≤ 1e-6;
 - step-count invariance (hyperelastic, path-independent): 1, 5 and 55 steps agree to
-  the tolerance;
+  the tolerance (growth at force ×10: 6 against 3 steps, to the fiber bound);
 - refusal: full integration at ν ≥ 0.499 is refused (it locks).
 
     .venv/bin/python benchmarks/stability.py [--only continuum|delaunay|growth] [--output FILE]
@@ -80,6 +80,9 @@ def fiber_cases():
                                                         "material.G": demo.material.G / 100}),
                            ("matrix G x0.1", {"material.G": 0.1 * demo.material.G})):
             out.append((model, name, {**FIBER_COARSE, **over}))
+    # growth reaches full load at force x10 (Delaunay stops at the point-load limit): the
+    # same answer from twice the nominal steps (measured 9.6e-7 in u_FA)
+    out.append(("growth", "force x10, 6 steps", {**FIBER_COARSE, "loading.total_force": 60.0, "loading.steps": 6}))
     return out
 
 
@@ -130,6 +133,8 @@ def checks(records):
     for model in ("delaunay", "growth"):
         relative("EfAf x100", "force and matrix G /100", bound=FIBER_SCALING_BOUND, model=model,
                  what="Ef·Af ×100 = force and matrix ÷100")
+    relative("force x10, 6 steps", "force x10", bound=FIBER_SCALING_BOUND, model="growth",
+             what="step-count invariance")
     refused = by.get(("continuum", "nu 0.4999 full"), {})
     if refused:
         out.append(("continuum: nu 0.4999 full", "refused (locks)", refused["status"], refused["status"] == "refused"))

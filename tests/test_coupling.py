@@ -228,7 +228,7 @@ def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rt
     the last iterate gave 2.4e-6 in ū_FA); at 1e-9 / 1e-8
     ū_FA 2.7e-11 and the stress 3.6e-10 (σ1_FA 1.6e-10; twice the time).  Tighter
     does not help: network force tolerances of 1e-10 gave 8e-9 / 4.9e-8, stress_rtol
-    1e-10 / 1e-11 with snes_rtol 1e-9 3.2e-8 / 2.1e-11 in ū_FA (a cut-back on one side
+    1e-10 / 1e-11 with snes_rtol 1e-9 3.2e-8 / 3.2e-11 in ū_FA (a cut-back on one side
     only, then another branch), and a macro tolerance of 1e-10 stagnates at 2–4e-7 of the
     load — the floor of the networks' non-unique equilibria, not of a tolerance."""
     if MPI.COMM_WORLD.size == 1:

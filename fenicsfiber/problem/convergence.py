@@ -73,7 +73,10 @@ class ScaledConvergence:
         if not (np.isfinite(fnorm) and np.isfinite(self.load_scale)):  # never a tolerance of inf
             return reason.DIVERGED_FUNCTION_NANORINF
         rtol, _, stol, max_it = snes.getTolerances()
-        stagnated = it > 0 and fnorm > STALL_RATIO * self._last_fnorm
+        # stagnated below the stall bound: the residual is at the supplied stress's noise
+        # floor (above the bound a stagnating Newton is diverging, not noise-limited)
+        at_noise_floor = (it > 0 and fnorm > STALL_RATIO * self._last_fnorm
+                          and fnorm <= STALL_RESIDUAL * self.load_scale)
         self._last_fnorm = fnorm
         tolerance = self.tolerance(snes)
         if self._log:
@@ -84,11 +87,11 @@ class ScaledConvergence:
             return reason.CONVERGED_FNORM_ABS
         if it > 0 and ynorm <= stol * xnorm and fnorm <= STEP_TEST_RESIDUAL * self.load_scale:
             return reason.CONVERGED_SNORM_RELATIVE
-        if stagnated and ynorm <= rtol * xnorm and fnorm <= STALL_RESIDUAL * self.load_scale:
+        if at_noise_floor and ynorm <= rtol * xnorm:
             self.noise_limited = True
             return reason.CONVERGED_SNORM_RELATIVE
         if it >= max_it:
-            if stagnated and fnorm <= STALL_RESIDUAL * self.load_scale:  # (above it: not noise)
+            if at_noise_floor:
                 self.stall = (f"the residual stagnated at {fnorm:.3e} nN ({fnorm / self.load_scale:.1e} of the "
                               f"load scale, tolerance {tolerance:.3e}) with Newton steps of "
                               f"{ynorm / max(xnorm, 1e-300):.1e} of |u| against snes_rtol {rtol:.1e}: the "

@@ -45,8 +45,12 @@ def knobs(model: str) -> dict:
     network_tolerance = [(f"{t:g}", {"network.solver.rtol": t, "network.solver.atol": t}) for t in (1e-6, 1e-7)]
     network_tolerance.append(("1e-10", {"network.solver.rtol": 1e-10, "network.solver.atol": 1e-10,
                                         **({"network.solver.stress_rtol": 1e-8} if model == "growth" else {})}))
+    # growth networks converge on their stress (their force residual creeps along
+    # near-mechanisms): stress_rtol decides their cost; the paper preset's is 1e-6
+    stress_tolerance = [(f"{t:g}", {"network.solver.stress_rtol": t}) for t in (1e-3, 1e-4, 1e-5, 1e-6, 1e-8)]
     return {
         "steps": [(str(n), {"loading.steps": n}) for n in (1, 2, 5, 11, 55)],
+        **({"stress_tol": stress_tolerance} if model == "growth" else {}),
         # the FA band (6 µm) stays an integer number of elements: 4, 6, 10, 15
         "mesh": [(f"{s:g}", {"geometry.fine_size": s}) for s in (1.5, 1.0, 0.6, 0.4)],
         "library": [(str(n), {"network.count": n}) for n in (10, 25, 50, 100)],
@@ -84,6 +88,7 @@ def run(model, thickness, name, overrides, work, quick, comm):
     record = {"case": name, "overrides": overrides, "wall_time_s": m["wall_time_s"], "cells": m["cells"],
               "newton_iterations": m["newton_iterations"], "load_steps": m["load_steps"],
               "network_evaluations": m.get("network_evaluations"),
+              "network_iterations": m.get("network_iterations"),
               "kernel_imbalance": m.get("network_kernel_imbalance")}
     record.update({short: m.get(key) for short, key in METRICS.items()})
     if comm.rank == 0:

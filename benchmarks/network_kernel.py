@@ -9,7 +9,7 @@ With the predictor on (the default), every converged solve already factorises th
 exact Hessian and computes dx/dF for the next prediction, so the tangent column is the
 extra cost of dτ/dF alone.  Each type runs twice: with the kernel's default solver
 options (force residual to 1e-8) and with the ``[network.solver]`` options of its
-traction demo where it has one (growth: ``stress_rtol = 1e-6``, converged on the stress).
+traction demo where it has one (growth: the default preset's ``stress_rtol``, converged on the stress).
 
     .venv/bin/python benchmarks/network_kernel.py [--networks 24]
 """
@@ -32,15 +32,19 @@ from fenicsfiber.io.tables import format_table
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions, deformed_positions
+from fenicsfiber.scenes import load_scene
 
 B_OF = {"growth": 0.2, "delaunay": 3.0}
 DEMOS = Path(__file__).resolve().parent.parent / "demos"
 
 
 def demo_solver_options(kind: str) -> dict:
-    """The ``[network.solver]`` table of ``demos/<kind>_traction.toml`` ({} if none)."""
+    """What ``demos/<kind>_traction.toml`` gives in ``[network.solver]`` ({} if nothing),
+    with the stress tolerance its default preset fills in (growth)."""
     raw = tomllib.loads((DEMOS / f"{kind}_traction.toml").read_text())
-    return raw.get("network", {}).get("solver", {})
+    given = raw.get("network", {}).get("solver", {})
+    resolved = load_scene(DEMOS / f"{kind}_traction.toml").network.solver
+    return {**given, **({"stress_rtol": resolved["stress_rtol"]} if resolved["stress_rtol"] else {})}
 
 
 def shear(gamma, n):

@@ -125,5 +125,6 @@ def test_growth_resumed_equals_uninterrupted(shared_tmp, monkeypatch):
     monkeypatch.undo()
     resumed = run_traction(scene, progress=False, resume=True)
     assert resumed["resumed_from_load_factor"] == 0.5
-    for key in COMPARED + ("network_saddle_escapes", "network_evaluations", "networks_regularised_max_fraction"):
+    for key in COMPARED + ("network_saddle_escapes", "network_evaluations", "network_iterations",
+                           "networks_regularised_max_fraction"):
         assert relative(resumed[key], reference[key]) <= 1e-10 if reference[key] else resumed[key] == 0, key

@@ -47,6 +47,15 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     growth = load_scene(REPO / "demos" / "growth_traction.toml", {"preset": "paper"})
     assert growth.loading.steps == 55
     assert growth.solver["petsc_options"]["snes_rtol"] == 1e-4  # the scene's own value wins
+    # growth's network stress tolerance: from the preset unless the scene gives one; not for
+    # Delaunay (off) nor for a shear scene (its fit's own value)
+    growth_default = load_scene(REPO / "demos" / "growth_traction.toml")
+    assert (growth_default.network.solver["stress_rtol"], growth.network.solver["stress_rtol"]) == (1e-4, 1e-6)
+    assert load_scene(REPO / "demos" / "growth_traction.toml",
+                      {"network.solver.stress_rtol": 1e-7}).network.solver["stress_rtol"] == 1e-7
+    assert load_scene(REPO / "demos" / "delaunay_traction.toml").network.solver["stress_rtol"] == 0.0
+    growth_shear = REPO / "demos" / "growth_shear.toml"
+    assert load_scene(growth_shear).network.solver == load_scene(growth_shear, {"preset": "paper"}).network.solver
     # a shear scene's steps are its curve's points: no preset touches them
     assert load_scene(SHEAR, {"preset": "paper"}).loading == load_scene(SHEAR).loading
     assert "snes_rtol" not in load_scene(SHEAR).solver["petsc_options"]

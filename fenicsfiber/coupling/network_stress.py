@@ -79,6 +79,7 @@ class NetworkStress:
         # network Newton iterations per point, summed over the evaluations: where the kernel's
         # time goes, point by point (the cost field of benchmarks/weak_scaling.py)
         self.point_iterations = np.zeros(self.model.points, np.int64)
+        self._iterations_before = 0  # all points' iterations before a restart (on one rank)
         self._solves = np.zeros(2, np.int64)  # this rank's point evaluations: solved, linearised
         self._exact = False  # every network solved (the exact pass; SolverOptions.skip_tol)
         # the points linearised during this Newton solve, chosen at its first update and then
@@ -212,6 +213,10 @@ class NetworkStress:
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
                 # assembly, the linear solves and output)
                 "network_evaluations": self.evaluations,
+                # network Newton iterations over all points and evaluations (all ranks): the
+                # kernel's work, which unlike its seconds does not depend on the machine's load
+                "network_iterations": comm.allreduce(self._iterations_before + int(self.point_iterations.sum()),
+                                                     op=MPI.SUM),
                 # point evaluations linearised from the committed solve (SolverOptions.skip_tol)
                 "network_solves_skipped_fraction": float(skipped[1] / max(skipped.sum(), 1)),
                 "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
@@ -239,7 +244,9 @@ class NetworkStress:
         comm = self.domain.comm
         counters = {"regularised": self._regularised_over_ranks(),
                     "saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
-                    "evaluations": self.evaluations}
+                    "evaluations": self.evaluations,
+                    "iterations": comm.allreduce(self._iterations_before + int(self.point_iterations.sum()),
+                                                 op=MPI.SUM)}
         return self.model.committed_fields(), counters
 
     def restore_committed(self, fields, counters) -> None:
@@ -248,4 +255,6 @@ class NetworkStress:
         self._regularised = [int(c) if root else 0 for c in counters["regularised"]]
         self._saddle_escapes = int(counters["saddle_escapes"]) if root else 0
         self.evaluations = int(counters["evaluations"])
+        # checkpoints written before this counter existed have none: counted from the restart
+        self._iterations_before = int(counters.get("iterations", 0)) if root else 0
         self._evaluated_F = self._linearise = None

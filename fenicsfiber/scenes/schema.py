@@ -30,9 +30,11 @@ from fenicsfiber.validation import (
 MODELS = {"continuum", "growth", "delaunay"}
 
 #: Numerical settings a focal-adhesion (traction) scene may leave to a named preset (a
-#: value the scene gives wins): ``loading.steps`` and the macro ``snes_rtol`` (× the load
-#: scale; None: the problem's own 1e-10).  Shear scenes take none: their steps are the
-#: curve's points, and the fits were made at the problem's tolerance.
+#: value the scene gives wins): ``loading.steps``, the macro ``snes_rtol`` (× the load
+#: scale; None: the problem's own 1e-10) and, for growth, the network ``stress_rtol`` (the
+#: paper names none: "paper" keeps 1e-6, the setting all earlier growth runs used).  Shear
+#: scenes take none: their steps are the curve's points, and the fits were made at the
+#: problem's tolerance (growth_shear.toml gives its own stress_rtol).
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
 #: "paper" (the paper's 55 equal load steps, the tight macro tolerance; ``--set
 #: preset=paper``) was measured for the continuum and Delaunay at the paper's thicknesses:
@@ -41,12 +43,19 @@ PRESETS = {
     # growth too: fewer steps are cheaper although each network solve is longer (measured on
     # the coarse growth gel, h = 5 µm, 864 networks: 1/2/5/11/55 steps 92/120/175/305/665 s,
     # ū_FA and σ1_FA within 1.1e-5 of the 55-step answer, Δα within 8.6e-3)
-    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 5}, "snes_rtol": 1e-4},
-    "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None},
+    # stress_rtol: the growth networks' stress tolerance (converged once a full Newton step
+    # would move τ by less; their force residual creeps along near-mechanisms), which
+    # decides growth's kernel time. Measured on the coarse growth gel (5 steps, against
+    # 1e-8): 1e-4 gives ū_FA 1.1e-5, σ1_FA 9.0e-6, Δα 5.1e-5 away with the same 11 Newton
+    # iterations, and half the network iterations of 1e-6 (README, "Error against run time")
+    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 5}, "snes_rtol": 1e-4,
+                "stress_rtol": {"growth": 1e-4}},
+    "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None,
+              "stress_rtol": {"growth": 1e-6}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
 #: scene under two presets may differ in (benchmarks/preset_comparison.py checks it).
-PRESET_FIELDS = ("loading.steps", "solver.petsc_options.snes_rtol")
+PRESET_FIELDS = ("loading.steps", "solver.petsc_options.snes_rtol", "network.solver.stress_rtol")
 LOADINGS = {"focal_adhesion", "simple_shear"}
 #: Fields without a default, per section (with every parameter of the material type).
 REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},
@@ -255,7 +264,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     if missing:
         raise SceneError(f"missing field(s) {', '.join(f'material.{m}' for m in missing)} for type "
                          f"{material_type!r} (no default: physics is never guessed)")
-    fibers, network = parse_fiber_sections(model, raw)
+    fibers, network = parse_fiber_sections(model, _with_preset_stress_rtol(raw, model, preset, traction))
 
     outputs = _build("output", Outputs, _table(raw, "output", required=False))
     sweep_raw = _table(raw, "sweep", required=False)
@@ -275,6 +284,19 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
                        PRESETS[preset]["snes_rtol"] if traction else None), outputs=outputs,
         sweep_thickness=sweep, fibers=fibers, network=network, preset=preset,
     )
+
+
+def _with_preset_stress_rtol(raw: dict, model: str, preset: str, traction: bool) -> dict:
+    """``raw`` with the preset's network stress_rtol filled in where a traction scene of a
+    model the preset names leaves it out (a copy: the caller's tables are not touched)."""
+    value = PRESETS[preset]["stress_rtol"].get(model)
+    network = raw.get("network", {})
+    if not traction or value is None or not isinstance(network, dict):
+        return raw
+    solver = network.get("solver", {})
+    if not isinstance(solver, dict) or "stress_rtol" in solver:
+        return raw
+    return {**raw, "network": {**network, "solver": {**solver, "stress_rtol": value}}}
 
 
 def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:

@@ -117,7 +117,7 @@ def bench(kind, count, seed, solver=None):
         _, _, _, report = model.evaluate(shear(gamma, count), tangent=True, raise_on_failure=False)
         ramp_steps.append(report.iterations.copy())
         model.commit()
-    target = shear(0.30, count)
+    target, committed = shear(0.30, count), shear(0.29, count)
     rows = {}
     for threads in (1, 2):
         numba.set_num_threads(threads)
@@ -128,13 +128,15 @@ def bench(kind, count, seed, solver=None):
         start = time.perf_counter()
         model.evaluate(target, tangent=False, raise_on_failure=False)
         solve_only = time.perf_counter() - start
-        # at the converged state: 0 iterations, so these are overhead and tangent alone
+        # at the committed F (every evaluation starts from the committed state, so not at
+        # the target): no iterations, so these are overhead and tangent alone
         start = time.perf_counter()
-        model.evaluate(target, tangent=False, raise_on_failure=False)
+        model.evaluate(committed, tangent=False, raise_on_failure=False)
         overhead = time.perf_counter() - start
         start = time.perf_counter()
-        model.evaluate(target, tangent=True, raise_on_failure=False)
+        _, _, _, at_rest = model.evaluate(committed, tangent=True, raise_on_failure=False)
         tangent_only = time.perf_counter() - start - overhead
+        rest_iterations = int(at_rest.iterations.sum())
         model.rollback()
         rows[threads] = (solve_tangent, solve_only, overhead, tangent_only)
     numba.set_num_threads(2)
@@ -160,6 +162,7 @@ def bench(kind, count, seed, solver=None):
         "warm_solve_and_tangent_ms_per_network_1_thread": solve_tangent / count * 1e3,
         "warm_solve_and_tangent_ms_per_network_2_threads": rows[2][0] / count * 1e3,
         "tangent_extra_cost_in_iterations": tangent_only / count / max(per_iteration, 1e-12),
+        "iterations_at_committed_state": rest_iterations,
         "networks_per_second_1_thread": count / solve_tangent,
         "networks_per_second_2_threads": count / rows[2][0],
         "reference_ms_per_network": reference / count * 1e3,

@@ -1,8 +1,9 @@
 """The default preset against the paper's: the same comparison run under both, side by side.
 
 Pairs the finished traction runs of two result folders by run folder (``<scene>_h<h>``),
-checks that each pair differs only in what a preset sets (``loading.steps`` and the
-macro ``snes_rtol``: same physics, mesh, library, network solver), and prints per model
+checks that each pair differs only in what a preset sets (``loading.steps``, the macro
+``snes_rtol`` and growth's network ``stress_rtol``: schema.PRESET_FIELDS; same physics,
+mesh, library, otherwise the same network solver), and prints per model
 and thickness the FA displacement ū_FA, the FA σ1 (nodal mean), Δα over the top block
 and the |u| ≥ 0.9 µm depth under both presets with the default's relative error, and
 the wall times; writes the table as JSON.  The runs themselves come from ``compare``:

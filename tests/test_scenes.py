@@ -50,7 +50,8 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     # growth's network stress tolerance: from the preset unless the scene gives one; not for
     # Delaunay (off) nor for a shear scene (its fit's own value)
     growth_default = load_scene(REPO / "demos" / "growth_traction.toml")
-    assert (growth_default.network.solver["stress_rtol"], growth.network.solver["stress_rtol"]) == (1e-4, 1e-6)
+    assert growth_default.network.solver["stress_rtol"] == PRESETS["default"]["stress_rtol"]["growth"]
+    assert growth.network.solver["stress_rtol"] == PRESETS["paper"]["stress_rtol"]["growth"] == 1e-6
     assert load_scene(REPO / "demos" / "growth_traction.toml",
                       {"network.solver.stress_rtol": 1e-7}).network.solver["stress_rtol"] == 1e-7
     assert load_scene(REPO / "demos" / "delaunay_traction.toml").network.solver["stress_rtol"] == 0.0

@@ -32,7 +32,7 @@ MODELS = {"continuum", "growth", "delaunay"}
 #: Numerical settings a focal-adhesion (traction) scene may leave to a named preset (a
 #: value the scene gives wins): ``loading.steps``, the macro ``snes_rtol`` (× the load
 #: scale; None: the problem's own 1e-10) and, for growth, the network ``stress_rtol`` (the
-#: paper names none: "paper" keeps 1e-6, the setting all earlier growth runs used).  Shear
+#: paper names none: both keep 1e-6, the setting all earlier growth runs used).  Shear
 #: scenes take none: their steps are the curve's points, and the fits were made at the
 #: problem's tolerance (growth_shear.toml gives its own stress_rtol).
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
@@ -45,11 +45,13 @@ PRESETS = {
     # ū_FA and σ1_FA within 1.1e-5 of the 55-step answer, Δα within 8.6e-3)
     # stress_rtol: the growth networks' stress tolerance (converged once a full Newton step
     # would move τ by less; their force residual creeps along near-mechanisms), which
-    # decides growth's kernel time. Measured on the coarse growth gel (5 steps, against
-    # 1e-8): 1e-4 gives ū_FA 1.1e-5, σ1_FA 9.0e-6, Δα 5.1e-5 away with the same 11 Newton
-    # iterations, and half the network iterations of 1e-6 (README, "Error against run time")
+    # decides growth's kernel time. 1e-4 halves the network iterations of 1e-6 (coarse gel,
+    # against 1e-8: ū_FA 1.1e-5, σ1_FA 9.0e-6 away; paper mesh h = 10 / 30 / 50 µm 351 /
+    # 575 / 631 s, within 1.6e-4 of the paper preset), but at h = 200 µm its first step's
+    # converged states were rejected as saddles (1 negative eigenvalue of the macro
+    # tangent) at λ 0.2 and 0.1, where 1e-6 passed: the default keeps 1e-6 (README)
     "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 5}, "snes_rtol": 1e-4,
-                "stress_rtol": {"growth": 1e-4}},
+                "stress_rtol": {"growth": 1e-6}},
     "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None,
               "stress_rtol": {"growth": 1e-6}},
 }

@@ -215,8 +215,7 @@ class NetworkStress:
                 "network_evaluations": self.evaluations,
                 # network Newton iterations over all points and evaluations (all ranks): the
                 # kernel's work, which unlike its seconds does not depend on the machine's load
-                "network_iterations": comm.allreduce(self._iterations_before + int(self.point_iterations.sum()),
-                                                     op=MPI.SUM),
+                "network_iterations": self._network_iterations(),
                 # point evaluations linearised from the committed solve (SolverOptions.skip_tol)
                 "network_solves_skipped_fraction": float(skipped[1] / max(skipped.sum(), 1)),
                 "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
@@ -232,6 +231,11 @@ class NetworkStress:
         self.model.rollback()
         self._evaluated_F = self._linearise = None  # the trial state is gone
 
+    def _network_iterations(self) -> int:
+        """Network Newton iterations over all points, evaluations and ranks, those before a
+        restart included (collective)."""
+        return self.domain.comm.allreduce(self._iterations_before + int(self.point_iterations.sum()), op=MPI.SUM)
+
     def _regularised_over_ranks(self) -> list[int]:
         """Per committed step, the networks equilibrated only with the fallback tether,
         summed over the ranks (collective)."""
@@ -245,8 +249,7 @@ class NetworkStress:
         counters = {"regularised": self._regularised_over_ranks(),
                     "saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
                     "evaluations": self.evaluations,
-                    "iterations": comm.allreduce(self._iterations_before + int(self.point_iterations.sum()),
-                                                 op=MPI.SUM)}
+                    "iterations": self._network_iterations()}
         return self.model.committed_fields(), counters
 
     def restore_committed(self, fields, counters) -> None:

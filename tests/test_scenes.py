@@ -28,7 +28,7 @@ def raw(path=SWEEP):
 def test_demo_scenes_load():
     scene = load_scene(SWEEP)
     assert scene.geometry.thickness == 10.0 and scene.sweep_thickness == (10.0, 30.0, 50.0, 200.0)
-    assert isinstance(scene.material, Yeoh) and scene.loading.steps == PRESETS["default"]["steps"]["continuum"]
+    assert isinstance(scene.material, Yeoh) and scene.loading.steps == PRESETS["default"]["loading.steps"]["continuum"]
     assert load_scene(SHEAR).loading.max_shear_strain == 0.5
 
 
@@ -50,8 +50,8 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     # growth's network stress tolerance: from the preset unless the scene gives one; not for
     # Delaunay (off) nor for a shear scene (its fit's own value)
     growth_default = load_scene(REPO / "demos" / "growth_traction.toml")
-    assert growth_default.network.solver["stress_rtol"] == PRESETS["default"]["stress_rtol"]["growth"]
-    assert growth.network.solver["stress_rtol"] == PRESETS["paper"]["stress_rtol"]["growth"] == 1e-6
+    assert growth_default.network.solver["stress_rtol"] == PRESETS["default"]["network.solver.stress_rtol"]["growth"]
+    assert growth.network.solver["stress_rtol"] == PRESETS["paper"]["network.solver.stress_rtol"]["growth"] == 1e-6
     assert load_scene(REPO / "demos" / "growth_traction.toml",
                       {"network.solver.stress_rtol": 1e-7}).network.solver["stress_rtol"] == 1e-7
     assert load_scene(REPO / "demos" / "delaunay_traction.toml").network.solver["stress_rtol"] == 0.0
@@ -63,7 +63,12 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     # the preset is resolved away: the same numbers under another preset are the same run
     spelled = load_scene(SWEEP, {"preset": "paper", "loading.steps": 5, "solver.petsc_options.snes_rtol": 1e-4})
     assert spelled.fingerprint == default.fingerprint != paper.fingerprint
-    with pytest.raises(SceneError, match=r"preset must be one of \['default', 'paper'\]"):
+    # a section that is not a table is reported as such, not filled in
+    with pytest.raises(SceneError, match="solver must be a table"):
+        load_scene(SWEEP, {"solver": 3})
+    with pytest.raises(SceneError, match="petsc_options must be a table"):
+        load_scene(SWEEP, {"solver.petsc_options": "lu"})
+    with pytest.raises(SceneError, match="preset must be one of \\['default', 'paper'\\]"):
         load_scene(SWEEP, {"preset": "fast"})
 
 

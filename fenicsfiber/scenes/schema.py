@@ -29,9 +29,10 @@ from fenicsfiber.validation import (
 
 MODELS = {"continuum", "growth", "delaunay"}
 
-#: Numerical settings a focal-adhesion (traction) scene may leave to a named preset (a
-#: value the scene gives wins): ``loading.steps``, the macro ``snes_rtol`` (× the load
-#: scale; None: the problem's own 1e-10) and, for growth, the network ``stress_rtol`` (the
+#: Numerical settings a focal-adhesion (traction) scene may leave to a named preset, as
+#: dotted path -> model -> number (a value the scene gives wins; a model a path does not
+#: name keeps its component's own default): ``loading.steps``, the macro ``snes_rtol``
+#: (× the load scale; where a preset gives none, the problem's own 1e-10) and, for growth, the network ``stress_rtol`` (the
 #: paper names none: both keep 1e-6, the setting all earlier growth runs used).  Shear
 #: scenes take none: their steps are the curve's points, and the fits were made at the
 #: problem's tolerance (growth_shear.toml gives its own stress_rtol).
@@ -50,14 +51,16 @@ PRESETS = {
     # 575 / 631 s, within 1.6e-4 of the paper preset), but at h = 200 µm its first step's
     # converged states were rejected as saddles (1 negative eigenvalue of the macro
     # tangent) at λ 0.2 and 0.1, where 1e-6 passed: the default keeps 1e-6 (README)
-    "default": {"steps": {"continuum": 5, "delaunay": 5, "growth": 5}, "snes_rtol": 1e-4,
-                "stress_rtol": {"growth": 1e-6}},
-    "paper": {"steps": {"continuum": 55, "delaunay": 55, "growth": 55}, "snes_rtol": None,
-              "stress_rtol": {"growth": 1e-6}},
+    "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
+                "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 1e-4},
+                "network.solver.stress_rtol": {"growth": 1e-6}},
+    # snes_rtol: not given, the problem's own 1e-10
+    "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},
+              "network.solver.stress_rtol": {"growth": 1e-6}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
 #: scene under two presets may differ in (benchmarks/preset_comparison.py checks it).
-PRESET_FIELDS = ("loading.steps", "solver.petsc_options.snes_rtol", "network.solver.stress_rtol")
+PRESET_FIELDS = tuple(dict.fromkeys(field for numbers in PRESETS.values() for field in numbers))
 LOADINGS = {"focal_adhesion", "simple_shear"}
 #: Fields without a default, per section (with every parameter of the material type).
 REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},
@@ -199,7 +202,7 @@ def _build(section: str, cls, values: dict, required=()):
 DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "delaunay": "full"}
 
 
-def _solver(values: dict, model: str, material, snes_rtol: float | None) -> dict:
+def _solver(values: dict, model: str, material) -> dict:
     allowed = {"volumetric_integration", "reject_saddles", "petsc_options"}
     unknown = set(values) - allowed
     if unknown:
@@ -215,8 +218,6 @@ def _solver(values: dict, model: str, material, snes_rtol: float | None) -> dict
     if not isinstance(options, dict):
         raise SceneError("solver.petsc_options must be a table of PETSc option names to values")
     solver["petsc_options"] = dict(options)
-    if snes_rtol is not None:
-        solver["petsc_options"].setdefault("snes_rtol", snes_rtol)
     return solver
 
 
@@ -244,14 +245,15 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     model = require_choice("model", raw.get("model"), MODELS)
     preset = require_choice("preset", raw.get("preset", "default"), set(PRESETS))
 
-    loading_raw = _table(raw, "loading")
-    loading_type = require_choice("loading.type", loading_raw.pop("type", None), LOADINGS)
-    geometry_raw = _table(raw, "geometry")
+    loading_type = require_choice("loading.type", _table(raw, "loading").get("type"), LOADINGS)
     traction = loading_type == "focal_adhesion"
+    if traction:
+        _fill_in_preset(raw, model, preset)
+    loading_raw = _table(raw, "loading")
+    del loading_raw["type"]
+    geometry_raw = _table(raw, "geometry")
     loading_cls, geometry_cls = ((FocalAdhesionLoading, GelGeometry) if traction
                                  else (SimpleShearLoading, BlockGeometry))
-    if traction:
-        loading_raw.setdefault("steps", PRESETS[preset]["steps"][model])
     loading = _build("loading", loading_cls, loading_raw, REQUIRED["loading"][loading_type])
     geometry = _build("geometry", geometry_cls, geometry_raw, REQUIRED["geometry"][loading_type])
 
@@ -266,7 +268,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     if missing:
         raise SceneError(f"missing field(s) {', '.join(f'material.{m}' for m in missing)} for type "
                          f"{material_type!r} (no default: physics is never guessed)")
-    fibers, network = parse_fiber_sections(model, _with_preset_stress_rtol(raw, model, preset, traction))
+    fibers, network = parse_fiber_sections(model, raw)
 
     outputs = _build("output", Outputs, _table(raw, "output", required=False))
     sweep_raw = _table(raw, "sweep", required=False)
@@ -282,23 +284,26 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
 
     return Scene(
         name=raw["name"], model=model, geometry=geometry, material=material, loading=loading,
-        solver=_solver(_table(raw, "solver", required=False), model, material,
-                       PRESETS[preset]["snes_rtol"] if traction else None), outputs=outputs,
+        solver=_solver(_table(raw, "solver", required=False), model, material), outputs=outputs,
         sweep_thickness=sweep, fibers=fibers, network=network, preset=preset,
     )
 
 
-def _with_preset_stress_rtol(raw: dict, model: str, preset: str, traction: bool) -> dict:
-    """``raw`` with the preset's network stress_rtol filled in where a traction scene of a
-    model the preset names leaves it out (a copy: the caller's tables are not touched)."""
-    value = PRESETS[preset]["stress_rtol"].get(model)
-    network = raw.get("network", {})
-    if not traction or value is None or not isinstance(network, dict):
-        return raw
-    solver = network.get("solver", {})
-    if not isinstance(solver, dict) or "stress_rtol" in solver:
-        return raw
-    return {**raw, "network": {**network, "solver": {**solver, "stress_rtol": value}}}
+def _fill_in_preset(raw: dict, model: str, preset: str) -> None:
+    """Write the preset's number for ``model`` into ``raw`` at each of its dotted paths the
+    scene leaves out (tables created as needed; where a path meets a value that is not a
+    table, nothing is written and the section's own check reports it)."""
+    for dotted, numbers in PRESETS[preset].items():
+        if model not in numbers:
+            continue
+        *path, leaf = dotted.split(".")
+        node = raw
+        for key in path:
+            node = node.setdefault(key, {})
+            if not isinstance(node, dict):
+                break
+        else:
+            node.setdefault(leaf, numbers[model])
 
 
 def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:

@@ -126,5 +126,6 @@ def test_growth_resumed_equals_uninterrupted(shared_tmp, monkeypatch):
     resumed = run_traction(scene, progress=False, resume=True)
     assert resumed["resumed_from_load_factor"] == 0.5
     for key in COMPARED + ("network_saddle_escapes", "network_evaluations", "network_iterations",
-                           "networks_regularised_max_fraction"):
+                           "networks_regularised_max_fraction", "networks_at_saddle_max_fraction",
+                           "networks_at_saddle_last_fraction"):
         assert relative(resumed[key], reference[key]) <= 1e-10 if reference[key] else resumed[key] == 0, key

@@ -73,6 +73,7 @@ class NetworkStress:
         self.failures = []
         self.last_report = None
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
+        self._at_saddle = []  # per committed step: networks the saddle escapes left at a saddle
         self._saddle_escapes = 0  # over the committed steps: saddles the network solver left
         self._seconds = np.zeros(3)  # this rank's time in: F expression, network kernel, everything in update
         self.evaluations = 0
@@ -192,15 +193,18 @@ class NetworkStress:
         self._linearise = None  # chosen again at the next solve's first update
         report = self.last_report
         self._regularised.append(0 if report is None else int(report.regularised.sum()))
+        self._at_saddle.append(0 if report is None else int(len(self._stuck)))
         self._saddle_escapes += 0 if report is None else int(report.saddle_escapes.sum())
 
     def solver_summary(self) -> dict:
         """Over the committed steps (all ranks): the largest fraction of networks that
         were equilibrated only with the fallback tether, and that fraction at the last step;
+        the same for the networks left at a saddle;
         the number of network evaluations (one per Newton iterate), the seconds spent
         (slowest rank) and the per-rank balance (max / mean of kernel time and of points)."""
         comm = self.domain.comm
-        counts = self._regularised_over_ranks() or [0]
+        counts = self._over_ranks(self._regularised) or [0]
+        at_saddle = self._over_ranks(self._at_saddle) or [0]
         points = comm.allreduce(self.model.points, op=MPI.SUM)
         seconds, total = np.zeros(3), np.zeros(3)
         comm.Allreduce(self._seconds, seconds, op=MPI.MAX)
@@ -210,6 +214,11 @@ class NetworkStress:
         comm.Allreduce(self._solves, skipped, op=MPI.SUM)
         return {"networks_regularised_max_fraction": float(max(counts) / max(points, 1)),
                 "networks_regularised_last_fraction": float(counts[-1] / max(points, 1)),
+                # states the saddle escapes could not bring to a minimum (their tangent's positive
+                # part serves the macro saddle test): floppy networks at tiny strains, measured up
+                # to 12 % of them at h = 200 µm
+                "networks_at_saddle_max_fraction": float(max(at_saddle) / max(points, 1)),
+                "networks_at_saddle_last_fraction": float(at_saddle[-1] / max(points, 1)),
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
                 # assembly, the linear solves and output)
                 "network_evaluations": self.evaluations,
@@ -236,17 +245,18 @@ class NetworkStress:
         restart included (collective)."""
         return self.domain.comm.allreduce(self._iterations_before + int(self.point_iterations.sum()), op=MPI.SUM)
 
-    def _regularised_over_ranks(self) -> list[int]:
-        """Per committed step, the networks equilibrated only with the fallback tether,
-        summed over the ranks (collective)."""
-        if not self._regularised:  # the same on every rank: commits are collective
+    def _over_ranks(self, per_step: list[int]) -> list[int]:
+        """A per committed step count (``_regularised``, ``_at_saddle``) summed over the
+        ranks (collective)."""
+        if not per_step:  # the same on every rank: commits are collective
             return []
-        return self.domain.comm.allreduce(np.array(self._regularised, np.int64), op=MPI.SUM).tolist()
+        return self.domain.comm.allreduce(np.array(per_step, np.int64), op=MPI.SUM).tolist()
 
     # --- RestartableMaterial -------------------------------------------------
     def committed_state(self):
         comm = self.domain.comm
-        counters = {"regularised": self._regularised_over_ranks(),
+        counters = {"regularised": self._over_ranks(self._regularised),
+                    "at_saddle": self._over_ranks(self._at_saddle),
                     "saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
                     "evaluations": self.evaluations,
                     "iterations": self._network_iterations()}
@@ -256,6 +266,8 @@ class NetworkStress:
         self.model.restore_fields(fields)
         root = self.domain.comm.rank == 0  # the counters are sums over ranks: one rank holds them
         self._regularised = [int(c) if root else 0 for c in counters["regularised"]]
+        # checkpoints written before this count existed have none: counted from the restart
+        self._at_saddle = [int(c) if root else 0 for c in counters.get("at_saddle", [])]
         self._saddle_escapes = int(counters["saddle_escapes"]) if root else 0
         self.evaluations = int(counters["evaluations"])
         # checkpoints written before this counter existed have none: counted from the restart

@@ -17,6 +17,7 @@ from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, SolverOptions
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
 from fenicsfiber.problem.loads import gel_traction
+from fenicsfiber.problem.protocols import TighteningMaterial
 
 FIBERS = FiberParameters(EfAf=1.0, B=3.0, volume_fraction=0.01, fiber_radius=0.05)
 MATRIX = NeoHookean(G=0.010, nu=0.49)
@@ -213,6 +214,31 @@ def test_network_residual_is_a_function_of_u_alone():
     assert material.update()
     assert material.evaluations == 3 and np.array_equal(material._P.x.array, first)
     assert material.update() and material.evaluations == 3  # unchanged u: not evaluated again
+
+
+def test_tightened_growth_networks_resolve_their_stress_further_then_relax():
+    """TighteningMaterial: growth networks converged on their stress get stress_rtol × 1e-2
+    once (the same u re-evaluated, to another stress within the looser tolerance), then
+    the scene's tolerance back (the first answer again, bit for bit: from the committed
+    state); Delaunay networks, converged on their force, have nothing to tighten."""
+    domain = box()
+    material = NetworkStress(domain, growth_library(), GROWTH_FIBERS, MATRIX, GROWTH_SOLVER)
+    assert isinstance(material, TighteningMaterial)
+    problem = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None))
+    problem.u.interpolate(lambda X: np.vstack([0.08 * X[1], -0.024 * X[1], 0 * X[0]]))
+    assert material.update()
+    loose = material._P.x.array.copy()
+    assert problem.tighten_material() and not problem.tighten_material()  # once
+    assert material.model.options.stress_rtol == pytest.approx(1e-8)
+    assert material.update() and material.evaluations == 2  # the same u, evaluated again
+    tight = material._P.x.array.copy()
+    change = np.abs(tight - loose).max() / np.abs(tight).max()
+    assert 0.0 < change <= 1e-5, change  # moved, within the loose tolerance's reach
+    problem.relax_material()
+    assert material.model.options == GROWTH_SOLVER
+    assert material.update() and np.array_equal(material._P.x.array, loose)
+    delaunay = NetworkStress(domain, delaunay_library(), FIBERS, MATRIX)
+    assert not delaunay.tighten()
 
 
 @pytest.mark.parametrize("stress_rtol, snes_rtol, u_bound, stress_bound",

@@ -74,16 +74,37 @@ class NoisyGaussPointStress:
         return {}
 
 
-def solve(noise, snes_rtol, max_iterations=25):
+class TighteningNoisyStress(NoisyGaussPointStress):
+    """The same, with noise ÷ 100 once tightened (a TighteningMaterial)."""
+
+    def __init__(self, domain, noise: float):
+        super().__init__(domain, noise)
+        self.scene_noise, self.calls = noise, []
+
+    def tighten(self) -> bool:
+        self.calls.append("tighten")
+        if self.noise != self.scene_noise:
+            return False
+        self.noise = 1e-2 * self.scene_noise
+        return True
+
+    def relax(self) -> None:
+        self.calls.append("relax")
+        self.noise = self.scene_noise
+
+
+def solve(noise, snes_rtol, max_iterations=25, material_type=None):
     gel = build_gel_mesh(GelGeometry(thickness=6.0, length=30.0, refined_length=18.0, fine_size=1.5,
                                      coarse_size=6.0))
-    material = NoisyGaussPointStress(gel.mesh, noise)
+    material = (material_type or NoisyGaussPointStress)(gel.mesh, noise)
     assert isinstance(material, QuadraturePointMaterial)
     problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 6.0),
                                   {"petsc_options": {"snes_rtol": snes_rtol, "snes_max_it": max_iterations}})
     try:
         history = solve_load_path(problem, steps=2, max_cutbacks=1)
         owned = problem.V.dofmap.index_map.size_local * 3
+        if material_type is not None:
+            return problem.u.x.array[:owned].copy(), history, material
         return problem.u.x.array[:owned].copy(), history
     finally:
         problem.destroy()
@@ -112,3 +133,17 @@ def test_noise_limited_solve_is_accepted_on_its_step_and_is_as_accurate_as_asked
 def test_a_tolerance_below_the_noise_stops_and_says_the_residual_stagnated():
     with pytest.raises(ConvergenceError, match="the residual stagnated at .* not resolved that far"):
         solve(1e-6, 1e-10, max_iterations=8)  # it stagnates from the 3rd iteration on
+
+
+def test_a_step_that_stalls_on_the_noise_is_retried_with_the_material_tightened(smooth):
+    """The case above with a material that can resolve its stress 100× better: each load
+    step fails once at the scene's noise, converges on the same increment tightened
+    (no cut-back), and the material is relaxed again for the next step; the answer is
+    as accurate as the tightened noise allows (measured: 3.2e-9)."""
+    with pytest.raises(ConvergenceError, match="stagnated"):
+        solve(1e-6, 1e-8, max_iterations=8)  # without: stalled on the scene's noise, cut back, stopped
+    u, history, material = solve(1e-6, 1e-8, max_iterations=8, material_type=TighteningNoisyStress)
+    assert [r.load_factor for r in history] == [0.5, 1.0]  # the nominal increments: no cut-back
+    assert all(r.tightened and r.cutbacks == 0 for r in history)
+    assert material.calls == ["tighten", "relax"] * 2 and material.noise == 1e-6
+    assert norm(u - smooth) <= 1e-8 * norm(smooth)

@@ -165,6 +165,12 @@ class FakeProblem:
     def rollback(self):
         pass
 
+    def tighten_material(self):
+        return False
+
+    def relax_material(self):
+        pass
+
     def describe_state(self):
         return f"stand-in at {self.converged_at}"
 

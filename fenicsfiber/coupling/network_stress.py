@@ -16,6 +16,7 @@ usual with affine RVE boundaries (MODEL.md §3).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -29,6 +30,13 @@ from mpi4py import MPI
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 
 _log = logging.getLogger(__name__)
+
+#: A failed load step's retries converge the growth networks' stress this much tighter
+#: (TighteningMaterial).  Measured at h = 200 µm, the first step (λ 0.2) with stress_rtol
+#: 1e-4: the noise-limited state was a saddle of the macro energy in 1 of 3 runs of the same
+#: scene in 2 of 4 runs (one eigenvalue below −1e-3 of the tangent's diagonal; once rejected,
+#: cut back, and rejected again at λ 0.1), in neither of 2 runs at 1e-6.
+TIGHTEN_FACTOR = 1e-2
 
 
 def network_assignment(original_cells: np.ndarray, points: int, library_size: int, seed: int = 0) -> np.ndarray:
@@ -91,6 +99,7 @@ class NetworkStress:
         self._stuck = np.zeros(0, np.int64)  # slots of the networks left at a saddle, last update
         self._exact_stuck = None  # their exact tangent while the saddle test reads the other
         self._evaluated_ok = False
+        self._scene_options = None  # the scene's solver options while tightened (TighteningMaterial)
 
     # --- forms ---------------------------------------------------------------
     def forms(self, u, v, du):
@@ -170,6 +179,25 @@ class NetworkStress:
         elif self._exact_stuck is not None:
             dP[self._stuck] = self._exact_stuck
             self._exact_stuck = None
+
+    # --- TighteningMaterial ---------------------------------------------------
+    def tighten(self) -> bool:
+        """Growth networks (converged on their stress) get ``stress_rtol`` × TIGHTEN_FACTOR
+        for the retries of a failed load step; networks converged on their force alone
+        (Delaunay: stress_rtol 0) have nothing to tighten (their force tolerance is
+        already near round-off)."""
+        options = self.model.options
+        if self._scene_options is not None or not options.stress_rtol > 0.0:
+            return False
+        self._scene_options = options
+        self.model.options = dataclasses.replace(options, stress_rtol=options.stress_rtol * TIGHTEN_FACTOR)
+        self._evaluated_F = self._linearise = None  # the same F gives another stress now
+        return True
+
+    def relax(self) -> None:
+        if self._scene_options is not None:
+            self.model.options, self._scene_options = self._scene_options, None
+            self._evaluated_F = self._linearise = None
 
     # --- LinearisingMaterial (SolverOptions.skip_tol) -------------------------
     def linearised_last(self) -> bool:

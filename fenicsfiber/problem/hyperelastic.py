@@ -37,7 +37,13 @@ from fenicsfiber.errors import SceneError
 from fenicsfiber.problem.convergence import ScaledConvergence
 from fenicsfiber.problem.distortion import VolumeChange
 from fenicsfiber.problem.inertia import TangentInertia
-from fenicsfiber.problem.protocols import LinearisingMaterial, QuadraturePointMaterial, StrainEnergy, UFLStress
+from fenicsfiber.problem.protocols import (
+    LinearisingMaterial,
+    QuadraturePointMaterial,
+    StrainEnergy,
+    TighteningMaterial,
+    UFLStress,
+)
 from fenicsfiber.validation import require_choice
 
 #: Quadrature degree of the full 2×2×2 Gauss rule on hexahedra (basix).
@@ -295,6 +301,15 @@ class HyperelasticProblem:
     def rollback(self) -> None:
         if isinstance(self.material, QuadraturePointMaterial):
             self.material.rollback()
+
+    def tighten_material(self) -> bool:
+        """A more accurate microscale stress for the retries of a failed load step, where
+        the material has one to give (``TighteningMaterial``)."""
+        return isinstance(self.material, TighteningMaterial) and self.material.tighten()
+
+    def relax_material(self) -> None:
+        if isinstance(self.material, TighteningMaterial):
+            self.material.relax()
 
     def solve(self) -> tuple[bool, int, float]:
         """One Newton solve at the current load: (converged, iterations, final residual norm).

@@ -24,6 +24,8 @@ class LoadStepResult:
     cutbacks: int
     # converged on the Newton step with a stagnated residual (HyperelasticProblem.noise_limited)
     noise_limited: bool = False
+    # converged with the microscale tolerance tightened after a failed try (tighten_material)
+    tightened: bool = False
 
 
 @dataclasses.dataclass
@@ -48,8 +50,10 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     instead of from u_n: on a smooth load path that removes the O(Δλ) part of the
     first residual, and with it about one Newton iteration per step (each of which
     re-solves every quadrature-point network).
-    A failed Newton solve restores the last converged displacement, halves the
-    increment and retries, up to ``max_cutbacks`` halvings in a row and never below
+    A failed Newton solve restores the last converged displacement and, where the
+    material can make its stress more accurate (``tighten_material``: a solve that
+    stalled on the microscale noise, or whose noise-limited state was a saddle), first
+    retries the same increment with it; after that it halves the increment and retries, up to ``max_cutbacks`` halvings in a row and never below
     nominal/2^max_cutbacks; after an easy success (fewer than EASY_ITERATIONS Newton
     iterations) the increment doubles back towards the nominal one, after a hard one
     (over HARD_FRACTION of the iteration limit) it is halved.  (Without that floor, a
@@ -66,6 +70,7 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     saved = problem.u.x.array.copy()
     previous, previous_increment = path.u_previous, path.previous_increment  # the step before ``saved``
     history = path.history
+    tightened = False  # the material's tolerance, for the retries of the current step
     while load < 1.0 - 1e-12:
         trial = min(load + increment, 1.0)
         problem.set_load(trial)
@@ -76,6 +81,9 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
             problem.u.x.array[:] = saved
             problem.rollback()
             problem.set_load(load)
+            if not tightened and problem.tighten_material():
+                tightened = True
+                continue  # the same increment, with a more accurate stress
             cuts += 1
             if cuts > max_cutbacks or 0.5 * increment < smallest * (1.0 - 1e-9):
                 why = (f"residual {residual:.3e} after {iterations} iterations" if np.isfinite(residual) else
@@ -83,6 +91,8 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
                        f"material failed or F left det F > 0")
                 if problem.diagnosis:
                     why += f"; {problem.diagnosis}"
+                if tightened:
+                    why += "; with the microscale tolerance tightened"
                 raise ConvergenceError(
                     f"Newton did not converge at load factor {trial:.6g} ({why}) "
                     f"after {cuts - 1} cut-back(s) in a row (increment {increment:.3g}; the smallest allowed "
@@ -95,9 +105,11 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
         previous, previous_increment = saved, trial - load
         load, saved = trial, problem.u.x.array.copy()
         problem.commit()
-        result = LoadStepResult(load, iterations, residual, cuts, problem.noise_limited)
+        result = LoadStepResult(load, iterations, residual, cuts, problem.noise_limited, tightened)
         history.append(result)
-        cuts = 0
+        if tightened:
+            problem.relax_material()
+        cuts, tightened = 0, False
         if iterations < EASY_ITERATIONS:
             increment = min(nominal, 2.0 * increment)
         elif iterations > HARD_FRACTION * problem.max_iterations:

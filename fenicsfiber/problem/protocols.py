@@ -111,6 +111,22 @@ class LinearisingMaterial(Protocol):
 
 
 @runtime_checkable
+class TighteningMaterial(Protocol):
+    """A quadrature-point material whose microscale tolerance a failed load step may
+    tighten for its retries (``NetworkStress``: the growth networks' ``stress_rtol``):
+    a macro Newton that stalled on the supplied stress's noise, or whose noise-limited
+    state was rejected as a saddle, tries the same increment once more with a more
+    accurate stress before the increment is cut back."""
+
+    def tighten(self) -> bool:
+        """Tighten the tolerance (once); False, on every rank, where there is nothing to
+        tighten or it is tightened already."""
+
+    def relax(self) -> None:
+        """Back to the scene's tolerance (once the step converged)."""
+
+
+@runtime_checkable
 class RestartableMaterial(Protocol):
     """Committed state keyed by quadrature point, independent of the partition."""
 
@@ -143,6 +159,13 @@ class LoadSteppedProblem(Protocol):
     def commit(self) -> None: ...
 
     def rollback(self) -> None: ...
+
+    def tighten_material(self) -> bool:
+        """Make the material's stress more accurate for the retries of a failed step
+        (``TighteningMaterial``); False where it cannot."""
+
+    def relax_material(self) -> None:
+        """Undo ``tighten_material`` (after the step converged)."""
 
     def describe_state(self) -> str:
         """One line on the current state for a failure message (its most distorted element)."""

@@ -160,6 +160,8 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
                "load_steps": len(history), "newton_iterations": int(sum(r.iterations for r in history)),
                # steps accepted on the Newton step size, the residual stagnated above its tolerance
                "newton_noise_limited_steps": int(sum(r.noise_limited for r in history)),
+               # steps that converged only once the microscale tolerance was tightened
+               "load_steps_tightened": int(sum(r.tightened for r in history)),
                "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
                "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
     maps = networks = None

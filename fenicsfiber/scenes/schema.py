@@ -32,10 +32,11 @@ MODELS = {"continuum", "growth", "delaunay"}
 #: Numerical settings a focal-adhesion (traction) scene may leave to a named preset, as
 #: dotted path -> model -> number (a value the scene gives wins; a model a path does not
 #: name keeps its component's own default): ``loading.steps``, the macro ``snes_rtol``
-#: (× the load scale; where a preset gives none, the problem's own 1e-10) and, for growth, the network ``stress_rtol`` (the
-#: paper names none: both keep 1e-6, the setting all earlier growth runs used).  Shear
-#: scenes take none: their steps are the curve's points, and the fits were made at the
-#: problem's tolerance (growth_shear.toml gives its own stress_rtol).
+#: (× the load scale; where a preset gives none, the problem's own 1e-10) and, for growth,
+#: the network ``stress_rtol`` (the paper names none: the paper preset keeps 1e-6, the
+#: setting all earlier growth runs used).  Shear scenes take none: their steps are the
+#: curve's points, and the fits were made at the problem's tolerance (growth_shear.toml
+#: gives its own stress_rtol).
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
 #: "paper" (the paper's 55 equal load steps, the tight macro tolerance; ``--set
 #: preset=paper``) was measured for the continuum and Delaunay at the paper's thicknesses:
@@ -47,13 +48,14 @@ PRESETS = {
     # stress_rtol: the growth networks' stress tolerance (converged once a full Newton step
     # would move τ by less; their force residual creeps along near-mechanisms), which
     # decides growth's kernel time. 1e-4 halves the network iterations of 1e-6 (coarse gel,
-    # against 1e-8: ū_FA 1.1e-5, σ1_FA 9.0e-6 away; paper mesh h = 10 / 30 / 50 µm 351 /
-    # 575 / 631 s, within 1.6e-4 of the paper preset), but at h = 200 µm its first step's
-    # converged states were rejected as saddles (1 negative eigenvalue of the macro
-    # tangent) at λ 0.2 and 0.1, where 1e-6 passed: the default keeps 1e-6 (README)
+    # against 1e-8: ū_FA 1.1e-5, σ1_FA 9.0e-6 away; paper mesh h = 10 / 30 / 50 / 200 µm
+    # 351 / 575 / 631 / 1461 s, within 1.6e-4 of the paper preset at 10 and 30 µm). At
+    # h = 200 µm its first step's noise-limited state was a saddle in 2 of 4 runs, which the
+    # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
+    # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
                 "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 1e-4},
-                "network.solver.stress_rtol": {"growth": 1e-6}},
+                "network.solver.stress_rtol": {"growth": 1e-4}},
     # snes_rtol: not given, the problem's own 1e-10
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},
               "network.solver.stress_rtol": {"growth": 1e-6}},

@@ -50,8 +50,8 @@ def preset_free(metrics: dict) -> dict:
     for path in PRESET_FIELDS:
         *parents, leaf = path.split(".")
         table = scene
-        for key in parents:
-            table = table.get(key, {})
+        for key in parents:  # a continuum scene's network section is None
+            table = table.get(key) or {}
         table.pop(leaf, None)
     scene.pop("name", None)
     return scene

@@ -155,6 +155,7 @@ class FakeProblem:
     max_iterations = 25
     diagnosis = None
     noise_limited = False
+    accuracy_limited = True  # so that only tighten_material's False keeps the cut-backs as they were
 
     def __init__(self, max_increment):
         self.u = self._U()
@@ -197,6 +198,41 @@ def test_cutback_recovers_and_reaches_full_load():
     assert history[-1].load_factor == pytest.approx(1.0)
     assert any(r.cutbacks > 0 for r in history)
     assert np.all(np.diff([r.load_factor for r in history]) <= 0.1 + 1e-12)
+
+
+class TighteningFakeProblem(FakeProblem):
+    """Fails above ``max_increment`` unless its material is tightened."""
+
+    def __init__(self, max_increment, accuracy_limited):
+        super().__init__(max_increment)
+        self.accuracy_limited, self.tight, self.calls = accuracy_limited, False, []
+
+    def tighten_material(self):
+        self.calls.append("tighten")
+        self.tight = True
+        return True
+
+    def relax_material(self):
+        self.calls.append("relax")
+        self.tight = False
+
+    def solve(self):
+        if self.tight:
+            self.u.x.array[:] = self.load_factor
+            return True, 3, 0.0
+        return super().solve()
+
+
+def test_only_a_failure_on_the_microscale_accuracy_is_retried_tightened():
+    on_noise = TighteningFakeProblem(0.1, accuracy_limited=True)
+    history = solve_load_path(on_noise, steps=2, max_cutbacks=4)
+    assert [r.load_factor for r in history] == [0.5, 1.0]  # the same increments, no cut-back
+    assert all(r.tightened and r.cutbacks == 0 for r in history)
+    assert on_noise.calls == ["tighten", "relax"] * 2
+    elsewhere = TighteningFakeProblem(0.1, accuracy_limited=False)  # e.g. an inverted element
+    history = solve_load_path(elsewhere, steps=2, max_cutbacks=4)
+    assert elsewhere.calls == [] and history[-1].load_factor == pytest.approx(1.0)
+    assert any(r.cutbacks > 0 for r in history) and not any(r.tightened for r in history)
 
 
 def test_cutback_gives_up_with_last_converged_state():

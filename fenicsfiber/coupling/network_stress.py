@@ -33,9 +33,9 @@ _log = logging.getLogger(__name__)
 
 #: A failed load step's retries converge the growth networks' stress this much tighter
 #: (TighteningMaterial).  Measured at h = 200 µm, the first step (λ 0.2) with stress_rtol
-#: 1e-4: the noise-limited state was a saddle of the macro energy in 1 of 3 runs of the same
-#: scene in 2 of 4 runs (one eigenvalue below −1e-3 of the tangent's diagonal; once rejected,
-#: cut back, and rejected again at λ 0.1), in neither of 2 runs at 1e-6.
+#: 1e-4: the noise-limited state was a saddle of the macro energy in 2 of 4 runs of the same
+#: scene (one eigenvalue below −1e-3 of the tangent's diagonal; once rejected, cut back, and
+#: rejected again at λ 0.1), in neither of 2 runs at 1e-6.
 TIGHTEN_FACTOR = 1e-2
 
 
@@ -243,8 +243,8 @@ class NetworkStress:
         return {"networks_regularised_max_fraction": float(max(counts) / max(points, 1)),
                 "networks_regularised_last_fraction": float(counts[-1] / max(points, 1)),
                 # states the saddle escapes could not bring to a minimum (their tangent's positive
-                # part serves the macro saddle test): floppy networks at tiny strains, measured up
-                # to 12 % of them at h = 200 µm
+                # part serves the macro saddle test): floppy networks at tiny strains, measured:
+                # 12.5 % (stress_rtol 1e-6) and 17.7 % (1e-4) at h = 200 µm's first step
                 "networks_at_saddle_max_fraction": float(max(at_saddle) / max(points, 1)),
                 "networks_at_saddle_last_fraction": float(at_saddle[-1] / max(points, 1)),
                 # where the time goes (the slowest rank's seconds; the rest of wall_time_s is

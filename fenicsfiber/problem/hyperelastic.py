@@ -138,6 +138,9 @@ class HyperelasticProblem:
         self.load_factor = 0.0
         self.bcs, self._update_bcs = dirichlet(self.V)
         self.diagnosis = None  # why the last rejected Newton step was rejected, and where
+        # the last solve failed on the microscale's accuracy: it stagnated on the stress noise,
+        # or its converged state was a saddle of a tangent the material supplied
+        self.accuracy_limited = False
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
@@ -322,6 +325,7 @@ class HyperelasticProblem:
         """
         self.u.x.petsc_vec.copy(self._x)
         self.diagnosis = None
+        self.accuracy_limited = False
         self._convergence.start()
         converged, iterations, norm = self._newton()
         if converged and isinstance(self.material, LinearisingMaterial) and self.material.linearised_last():
@@ -345,8 +349,10 @@ class HyperelasticProblem:
                 self.diagnosis = (f"Newton converged to a saddle of the energy (the tangent has {negative} "
                                   "negative eigenvalue(s)), not a stable state")
                 converged = False
+                self.accuracy_limited = supplied
         if not converged and self._convergence.stall:
             self.diagnosis = self._convergence.stall
+            self.accuracy_limited = True
         if not converged and self.domain.comm.rank == 0:
             _log.debug("load %.6g: solve rejected after %d iterations: %s", self.load_factor, iterations,
                        self.diagnosis or "no convergence")

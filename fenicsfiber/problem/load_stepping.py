@@ -50,10 +50,12 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     instead of from u_n: on a smooth load path that removes the O(Δλ) part of the
     first residual, and with it about one Newton iteration per step (each of which
     re-solves every quadrature-point network).
-    A failed Newton solve restores the last converged displacement and, where the
-    material can make its stress more accurate (``tighten_material``: a solve that
-    stalled on the microscale noise, or whose noise-limited state was a saddle), first
-    retries the same increment with it; after that it halves the increment and retries, up to ``max_cutbacks`` halvings in a row and never below
+    A failed Newton solve restores the last converged displacement.  Where it failed on
+    the microscale's accuracy (``accuracy_limited``: it stagnated on the stress noise, or
+    its converged state was a saddle) and the material can make its stress more accurate
+    (``tighten_material``), the same increment is retried once with that; otherwise, or
+    if that fails too, the increment is halved and retried, up to ``max_cutbacks``
+    halvings in a row and never below
     nominal/2^max_cutbacks; after an easy success (fewer than EASY_ITERATIONS Newton
     iterations) the increment doubles back towards the nominal one, after a hard one
     (over HARD_FRACTION of the iteration limit) it is halved.  (Without that floor, a
@@ -81,7 +83,7 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
             problem.u.x.array[:] = saved
             problem.rollback()
             problem.set_load(load)
-            if not tightened and problem.tighten_material():
+            if not tightened and problem.accuracy_limited and problem.tighten_material():
                 tightened = True
                 continue  # the same increment, with a more accurate stress
             cuts += 1

@@ -55,10 +55,11 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     its converged state was a saddle) and the material can make its stress more accurate
     (``tighten_material``), the same increment is retried once with that; otherwise, or
     if that fails too, the increment is halved and retried, up to ``max_cutbacks``
-    halvings in a row and never below
-    nominal/2^max_cutbacks; after an easy success (fewer than EASY_ITERATIONS Newton
-    iterations) the increment doubles back towards the nominal one, after a hard one
-    (over HARD_FRACTION of the iteration limit) it is halved.  (Without that floor, a
+    halvings in a row and never below nominal/2^max_cutbacks (the tightened material
+    serves every retry of the step and is relaxed once it converged); after an easy
+    success (fewer than EASY_ITERATIONS Newton iterations) the increment doubles back
+    towards the nominal one, after a hard one (over HARD_FRACTION of the iteration
+    limit) it is halved.  (Without that floor, a
     load that fails from every start would be approached forever in ever smaller
     successful steps.)  If it still fails, raises
     ConvergenceError with the last converged state left in ``problem.u``.

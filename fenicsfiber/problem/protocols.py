@@ -114,9 +114,9 @@ class LinearisingMaterial(Protocol):
 class TighteningMaterial(Protocol):
     """A quadrature-point material whose microscale tolerance a failed load step may
     tighten for its retries (``NetworkStress``: the growth networks' ``stress_rtol``):
-    a macro Newton that stalled on the supplied stress's noise, or whose noise-limited
-    state was rejected as a saddle, tries the same increment once more with a more
-    accurate stress before the increment is cut back."""
+    a macro Newton that stalled on the supplied stress's noise, or whose converged state
+    was a saddle of the supplied tangent (``HyperelasticProblem.accuracy_limited``), tries
+    the same increment once more with a more accurate stress before it is cut back."""
 
     def tighten(self) -> bool:
         """Tighten the tolerance (once); False, on every rank, where there is nothing to

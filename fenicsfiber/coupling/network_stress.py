@@ -33,7 +33,7 @@ _log = logging.getLogger(__name__)
 
 #: A failed load step's retries converge the growth networks' stress this much tighter
 #: (TighteningMaterial).  Measured at h = 200 µm, the first step (λ 0.2) with stress_rtol
-#: 1e-4: the noise-limited state was a saddle of the macro energy in 2 of 5 runs of the same
+#: 1e-4: the noise-limited state was a saddle of the macro energy in 2 of 6 runs of the same
 #: scene (one eigenvalue below −1e-3 of the tangent's diagonal; once rejected, cut back, and
 #: rejected again at λ 0.1), in neither of 2 runs at 1e-6.
 TIGHTEN_FACTOR = 1e-2

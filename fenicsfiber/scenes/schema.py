@@ -50,7 +50,7 @@ PRESETS = {
     # decides growth's kernel time. 1e-4 halves the network iterations of 1e-6 (coarse gel,
     # against 1e-8: ū_FA 1.1e-5, σ1_FA 9.0e-6 away; paper mesh h = 10 / 30 / 50 / 200 µm
     # 351 / 575 / 631 / 1461 s, within 1.6e-4 of the paper preset at 10 and 30 µm). At
-    # h = 200 µm its first step's noise-limited state was a saddle in 2 of 5 runs, which the
+    # h = 200 µm its first step's noise-limited state was a saddle in 2 of 6 runs, which the
     # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
     # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},

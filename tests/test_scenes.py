@@ -68,6 +68,8 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
         load_scene(SWEEP, {"solver": 3})
     with pytest.raises(SceneError, match="petsc_options must be a table"):
         load_scene(SWEEP, {"solver.petsc_options": "lu"})
+    with pytest.raises(SceneError, match="cannot set 'geometry.thickness.x': geometry.thickness is a value"):
+        load_scene(SWEEP, {"geometry.thickness.x": 1.0})
     with pytest.raises(SceneError, match="preset must be one of \\['default', 'paper'\\]"):
         load_scene(SWEEP, {"preset": "fast"})
 

@@ -221,7 +221,7 @@ class NetworkStress:
         self._linearise = None  # chosen again at the next solve's first update
         report = self.last_report
         self._regularised.append(0 if report is None else int(report.regularised.sum()))
-        self._at_saddle.append(0 if report is None else int(len(self._stuck)))
+        self._at_saddle.append(len(self._stuck))  # those of the last update (none before one)
         self._saddle_escapes += 0 if report is None else int(report.saddle_escapes.sum())
 
     def solver_summary(self) -> dict:

@@ -149,7 +149,7 @@ class LoadSteppedProblem(Protocol):
     u: Any  # displacement function: ``u.x.array`` is read and restored
     diagnosis: str | None  # why the last solve's steps were rejected, or None
     noise_limited: bool  # the last solve converged on its step size, its residual stagnated
-    # the last solve failed where a more accurate material stress may not: it stagnated on
+    # the last solve failed where a more accurate material stress may succeed: it stagnated on
     # the stress noise, or its converged state was a saddle (of a tangent the material supplied)
     accuracy_limited: bool
     max_iterations: int  # Newton iteration limit of one solve

@@ -228,13 +228,10 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     keys (``"geometry.fine_size"``) to values replacing the file's."""
     raw = copy.deepcopy(raw)
     for dotted, value in (overrides or {}).items():
-        *path, leaf = dotted.split(".")
-        node = raw
-        for depth, key in enumerate(path):
-            node = node.setdefault(key, {})
-            if not isinstance(node, dict):
-                raise SceneError(f"cannot set {dotted!r}: {'.'.join(path[:depth + 1])} is a value, not a table")
-        node[leaf] = value
+        table, leaf, blocked = _holding_table(raw, dotted)
+        if table is None:
+            raise SceneError(f"cannot set {dotted!r}: {blocked} is a value, not a table")
+        table[leaf] = value
 
     top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep",
                    "fibers", "network", "preset"}
@@ -298,14 +295,22 @@ def _fill_in_preset(raw: dict, model: str, preset: str) -> None:
     for dotted, numbers in PRESETS[preset].items():
         if model not in numbers:
             continue
-        *path, leaf = dotted.split(".")
-        node = raw
-        for key in path:
-            node = node.setdefault(key, {})
-            if not isinstance(node, dict):
-                break
-        else:
-            node.setdefault(leaf, numbers[model])
+        table, leaf, _ = _holding_table(raw, dotted)
+        if table is not None:
+            table.setdefault(leaf, numbers[model])
+
+
+def _holding_table(raw: dict, dotted: str) -> tuple[dict | None, str, str]:
+    """(the table in ``raw`` that holds the dotted path's last key, that key, "") with the
+    tables on the way created as needed; (None, key, the path's part that is a value) where
+    a value, not a table, stands on the way."""
+    *path, leaf = dotted.split(".")
+    node = raw
+    for depth, key in enumerate(path):
+        node = node.setdefault(key, {})
+        if not isinstance(node, dict):
+            return None, leaf, ".".join(path[:depth + 1])
+    return node, leaf, ""
 
 
 def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:

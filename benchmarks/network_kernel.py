@@ -17,9 +17,9 @@ traction demo where it has one (growth: the default preset's ``stress_rtol``, co
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
-import tomllib
 import warnings
 from pathlib import Path
 
@@ -39,12 +39,12 @@ DEMOS = Path(__file__).resolve().parent.parent / "demos"
 
 
 def demo_solver_options(kind: str) -> dict:
-    """What ``demos/<kind>_traction.toml`` gives in ``[network.solver]`` ({} if nothing),
-    with the stress tolerance its default preset fills in (growth)."""
-    raw = tomllib.loads((DEMOS / f"{kind}_traction.toml").read_text())
-    given = raw.get("network", {}).get("solver", {})
+    """The network solver options of ``demos/<kind>_traction.toml`` as resolved (with the
+    stress tolerance its default preset fills in, growth) where they differ from the
+    kernel's defaults ({} if nowhere)."""
     resolved = load_scene(DEMOS / f"{kind}_traction.toml").network.solver
-    return {**given, **({"stress_rtol": resolved["stress_rtol"]} if resolved["stress_rtol"] else {})}
+    defaults = dataclasses.asdict(SolverOptions())
+    return {name: value for name, value in resolved.items() if value != defaults[name]}
 
 
 def shear(gamma, n):

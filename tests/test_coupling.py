@@ -241,6 +241,31 @@ def test_tightened_growth_networks_resolve_their_stress_further_then_relax():
     assert not delaunay.tighten()
 
 
+def test_stability_tangent_swaps_in_the_positive_part_at_networks_left_at_a_saddle_and_back():
+    """The saddle test reads the positive part of the tangent at the networks left at a
+    saddle (here two points marked so by hand), Newton the exact one again afterwards, bit
+    for bit; switching it on twice would lose the exact tangent, so it is refused."""
+    from fenicsfiber.networks.stress_measures import positive_part
+
+    domain = box()
+    material = NetworkStress(domain, delaunay_library(), FIBERS, MATRIX)
+    problem = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None))
+    problem.u.interpolate(lambda X: np.vstack([-0.1 * X[0], 0.05 * X[1], 0 * X[0]]))
+    assert material.update()
+    dP = material._dP.x.array.reshape(-1, 81)
+    exact = dP.copy()
+    material._stuck = material._slots[:2]
+    material.stability_tangent(True)
+    expected = positive_part(exact[material._stuck].reshape(-1, 3, 3, 3, 3)).reshape(-1, 81)
+    assert np.array_equal(dP[material._stuck], expected) and not np.array_equal(expected, exact[material._stuck])
+    others = np.setdiff1d(np.arange(len(dP)), material._stuck)
+    assert np.array_equal(dP[others], exact[others])
+    with pytest.raises(RuntimeError, match="twice"):
+        material.stability_tangent(True)
+    material.stability_tangent(False)
+    assert np.array_equal(dP, exact)
+
+
 @pytest.mark.parametrize("stress_rtol, snes_rtol, u_bound, stress_bound",
                          [(1e-6, 1e-5, 1e-6, 1e-6), (1e-9, 1e-8, 1e-10, 1e-9)])
 def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rtol, snes_rtol, u_bound,

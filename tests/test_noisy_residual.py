@@ -18,6 +18,7 @@ from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.materials import NeoHookean
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
+from fenicsfiber.problem.distortion import VolumeChange
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 from fenicsfiber.problem.loads import gel_traction
 from fenicsfiber.problem.protocols import QuadraturePointMaterial
@@ -133,6 +134,18 @@ def test_noise_limited_solve_is_accepted_on_its_step_and_is_as_accurate_as_asked
 def test_a_tolerance_below_the_noise_stops_and_says_the_residual_stagnated():
     with pytest.raises(ConvergenceError, match="the residual stagnated at .* not resolved that far"):
         solve(1e-6, 1e-10, max_iterations=8)  # it stagnates from the 3rd iteration on
+
+
+def test_a_stall_next_to_crushed_elements_is_not_blamed_on_the_stress(monkeypatch):
+    """The same stall with every state reported crushed (det F 0.1 < CRUSHED_J): Newton is
+    at the end of a stable branch, not at the stress's noise, so the message does not say
+    the stress is not resolved far enough and the material is not tightened."""
+    monkeypatch.setattr(VolumeChange, "worst", lambda self: (0.1, "min det F = 0.1 in the cell centred at (0, 0, 0) µm"))
+    with pytest.raises(ConvergenceError, match="the residual stagnated at") as err:
+        solve(1e-6, 1e-10, max_iterations=8, material_type=TighteningNoisyStress)
+    message = str(err.value)
+    assert "not resolved that far" not in message and "tightened" not in message
+    assert "elements crushed below" in message
 
 
 def test_a_step_that_stalls_on_the_noise_is_retried_with_the_material_tightened(smooth):

@@ -167,6 +167,11 @@ class NetworkStress:
         self._seconds[2] += time.perf_counter() - started
         return True
 
+    def _forget_evaluation(self) -> None:
+        """The next update evaluates again and chooses its linearised points again: the
+        stress at a given F has changed (tolerance, exact pass) or the trial state is gone."""
+        self._evaluated_F = self._linearise = None
+
     def stability_tangent(self, on: bool) -> None:
         """The Jacobian forms read the tangent for the saddle test (True: the positive part at
         the networks left at a saddle) or Newton's (False)."""
@@ -174,6 +179,8 @@ class NetworkStress:
 
         dP = self._dP.x.array.reshape(-1, 81)
         if on:  # once per load step (the saddle test), not at every update
+            if self._exact_stuck is not None:  # a second copy would keep the positive part as exact
+                raise RuntimeError("stability_tangent(True) called twice without stability_tangent(False)")
             self._exact_stuck = dP[self._stuck].copy()
             dP[self._stuck] = positive_part(self._exact_stuck.reshape(-1, 3, 3, 3, 3)).reshape(-1, 81)
         elif self._exact_stuck is not None:
@@ -191,13 +198,13 @@ class NetworkStress:
             return False
         self._scene_options = options
         self.model.options = dataclasses.replace(options, stress_rtol=options.stress_rtol * TIGHTEN_FACTOR)
-        self._evaluated_F = self._linearise = None  # the same F gives another stress now
+        self._forget_evaluation()  # the same F gives another stress now
         return True
 
     def relax(self) -> None:
         if self._scene_options is not None:
             self.model.options, self._scene_options = self._scene_options, None
-            self._evaluated_F = self._linearise = None
+            self._forget_evaluation()
 
     # --- LinearisingMaterial (SolverOptions.skip_tol) -------------------------
     def linearised_last(self) -> bool:
@@ -209,7 +216,7 @@ class NetworkStress:
         """Solve every network (True: the exact pass that checks a converged state) or let
         the barely moved ones be linearised (False)."""
         self._exact = exact
-        self._evaluated_F = self._linearise = None  # the next update evaluates again, in the new mode
+        self._forget_evaluation()  # in the new mode
 
     def cauchy_gauss(self) -> np.ndarray:
         """The networks' Cauchy stress (kPa) at the Gauss points of the owned cells, from
@@ -266,7 +273,7 @@ class NetworkStress:
 
     def rollback(self) -> None:
         self.model.rollback()
-        self._evaluated_F = self._linearise = None  # the trial state is gone
+        self._forget_evaluation()  # the trial state is gone
 
     def _network_iterations(self) -> int:
         """Network Newton iterations over all points, evaluations and ranks, those before a
@@ -300,4 +307,4 @@ class NetworkStress:
         self.evaluations = int(counters["evaluations"])
         # checkpoints written before this counter existed have none: counted from the restart
         self._iterations_before = int(counters.get("iterations", 0)) if root else 0
-        self._evaluated_F = self._linearise = None
+        self._forget_evaluation()

@@ -50,7 +50,7 @@ class ScaledConvergence:
         self.roundoff = 0.0
         self.load_factor = 0.0
         self.noise_limited = False  # the last solve converged on its step, its residual stagnated
-        self.stall = None  # why the last solve hit its iteration limit, where it stagnated
+        self.stall = None  # where the last solve stagnated, if it hit its iteration limit so (facts only)
         self._h_max = h_max
         self._last_fnorm = np.inf
         self._log = comm.rank == 0  # `fenicsfiber run --verbose`: why a solve stalls
@@ -94,7 +94,6 @@ class ScaledConvergence:
             if at_noise_floor:
                 self.stall = (f"the residual stagnated at {fnorm:.3e} nN ({fnorm / self.load_scale:.1e} of the "
                               f"load scale, tolerance {tolerance:.3e}) with Newton steps of "
-                              f"{ynorm / max(xnorm, 1e-300):.1e} of |u| against snes_rtol {rtol:.1e}: the "
-                              "stress supplied is not resolved that far")
+                              f"{ynorm / max(xnorm, 1e-300):.1e} of |u| against snes_rtol {rtol:.1e}")
             return reason.DIVERGED_MAX_IT
         return reason.ITERATING

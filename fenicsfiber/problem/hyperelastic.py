@@ -35,7 +35,7 @@ from petsc4py import PETSc
 
 from fenicsfiber.errors import SceneError
 from fenicsfiber.problem.convergence import ScaledConvergence
-from fenicsfiber.problem.distortion import VolumeChange
+from fenicsfiber.problem.distortion import CRUSHED_J, VolumeChange
 from fenicsfiber.problem.inertia import TangentInertia
 from fenicsfiber.problem.protocols import (
     LinearisingMaterial,
@@ -351,8 +351,13 @@ class HyperelasticProblem:
                 converged = False
                 self.accuracy_limited = supplied
         if not converged and self._convergence.stall:
-            self.diagnosis = self._convergence.stall
-            self.accuracy_limited = True
+            # next to crushed elements: the end of the stable branch (Delaunay at 10× the force:
+            # det F 0.215, steps of 8e-3 of |u|), not the stress's noise, which tightening lowers
+            self._volume.set_trial(self._x)
+            crushed = self._volume.worst()[0] < CRUSHED_J
+            self.diagnosis = self._convergence.stall + ("" if crushed else
+                                                        ": the stress supplied is not resolved that far")
+            self.accuracy_limited = not crushed
         if not converged and self.domain.comm.rank == 0:
             _log.debug("load %.6g: solve rejected after %d iterations: %s", self.load_factor, iterations,
                        self.diagnosis or "no convergence")

@@ -248,7 +248,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     traction = loading_type == "focal_adhesion"
     if traction:
         _fill_in_preset(raw, model, preset)
-    loading_raw = _table(raw, "loading")
+    loading_raw = _table(raw, "loading")  # copied again: the preset may have filled in its steps
     del loading_raw["type"]
     geometry_raw = _table(raw, "geometry")
     loading_cls, geometry_cls = ((FocalAdhesionLoading, GelGeometry) if traction

@@ -39,9 +39,9 @@ DEMOS = {"continuum": "continuum_sweep.toml", "delaunay": "delaunay_traction.tom
 COARSE = {"preset": "paper", "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 5,
           "output.xdmf": False, "output.pictures": False}
 FIBER_COARSE = {**COARSE, "geometry.thickness": 5.0, "network.count": 6, "loading.steps": 3}
-#: Two fiber runs of one equilibrium in scaled units agree to twice the fiber demos' macro
-#: snes_rtol (1e-4): each is accurate to it, and the floppy growth networks' equilibria are not
-#: unique (measured 1.3e-15 Delaunay, 2.3e-8 growth, the latter at the growth demo's former 1e-5).
+#: Two fiber runs of one equilibrium in scaled units agree to twice growth's macro snes_rtol
+#: under the paper preset (1e-4): each is accurate to it, and the floppy growth networks'
+#: equilibria are not unique (measured 1.3e-15 Delaunay, 2.3e-8 growth, the latter at the growth demo's former 1e-5).
 FIBER_SCALING_BOUND = 2e-4
 YEOH = {"C10": 0.130, "C20": 0.120, "C30": 0.125}
 

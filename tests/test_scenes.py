@@ -38,7 +38,7 @@ def test_saddle_check_is_on_unless_the_scene_turns_it_off():
     assert off.solver["reject_saddles"] is False and off.fingerprint != load_scene(SWEEP).fingerprint
 
 
-def test_preset_fills_in_only_what_the_scene_leaves_out():
+def test_preset_fills_in_only_what_the_scene_leaves_out(tmp_path):
     default, paper = load_scene(SWEEP), load_scene(SWEEP, {"preset": "paper"})
     assert (default.loading.steps, default.solver["petsc_options"]["snes_rtol"]) == (5, 1e-4)
     assert paper.loading.steps == 55 and "snes_rtol" not in paper.solver["petsc_options"]  # the problem's 1e-10
@@ -46,10 +46,18 @@ def test_preset_fills_in_only_what_the_scene_leaves_out():
     assert (given.loading.steps, given.solver["petsc_options"]["snes_rtol"]) == (7, 1e-6)
     growth = load_scene(REPO / "demos" / "growth_traction.toml", {"preset": "paper"})
     assert growth.loading.steps == 55
-    assert growth.solver["petsc_options"]["snes_rtol"] == 1e-4  # the scene's own value wins
+    # growth's macro tolerance differs by preset: its stress noise is far above 1e-10
+    assert growth.solver["petsc_options"]["snes_rtol"] == 1e-4
+    growth_default = load_scene(REPO / "demos" / "growth_traction.toml")
+    assert growth_default.solver["petsc_options"]["snes_rtol"] == 3e-3
+    # the scene's own value wins over either preset
+    given_in_file = tmp_path / "growth_given.toml"
+    given_in_file.write_text((REPO / "demos" / "growth_traction.toml").read_text()
+                             + "\n[solver.petsc_options]\nsnes_rtol = 2e-5\n")
+    for preset in ("default", "paper"):
+        assert load_scene(given_in_file, {"preset": preset}).solver["petsc_options"]["snes_rtol"] == 2e-5
     # growth's network stress tolerance: from the preset unless the scene gives one; not for
     # Delaunay (off) nor for a shear scene (its fit's own value)
-    growth_default = load_scene(REPO / "demos" / "growth_traction.toml")
     assert growth_default.network.solver["stress_rtol"] == PRESETS["default"]["network.solver.stress_rtol"]["growth"]
     assert growth.network.solver["stress_rtol"] == PRESETS["paper"]["network.solver.stress_rtol"]["growth"] == 1e-6
     assert load_scene(REPO / "demos" / "growth_traction.toml",

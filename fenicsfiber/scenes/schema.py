@@ -53,11 +53,19 @@ PRESETS = {
     # h = 200 µm its first step's noise-limited state was a saddle in 2 of 6 runs, which the
     # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
     # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value
+    # snes_rtol: growth's residual stalls on its networks' stress noise (1.4e-3 of the load
+    # scale at h = 10 µm, 6.5e-3 at 200 µm) far above 1e-4, where only the stall test ended
+    # Newton (its step test is this number × ‖u‖); 3e-3 meets the tolerance sooner: at
+    # h = 10 / 30 / 50 / 200 µm 0.69 / 0.61 / 0.81 / 0.78 of 1e-4's network iterations,
+    # ū_FA and σ1_FA within 2.1e-4 and 8.8e-4 of it (README, "Growth's macro tolerance").
+    # Delaunay (no noise) took the same 11 Newton iterations at 3e-3 and keeps 1e-4
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
-                "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 1e-4},
+                "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3},
                 "network.solver.stress_rtol": {"growth": 1e-4}},
-    # snes_rtol: not given, the problem's own 1e-10
+    # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
+    # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},
+              "solver.petsc_options.snes_rtol": {"growth": 1e-4},
               "network.solver.stress_rtol": {"growth": 1e-6}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one

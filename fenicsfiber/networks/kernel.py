@@ -33,7 +33,7 @@ rtol·max |fiber force| (forces vanish with the strain E, so a fixed floor would
 nearly affine guesses near F = I; the second term is the residual's round-off), or, with stress_rtol > 0, a full exact Newton step that would move the
 network stress by less than stress_rtol: floppy growth networks creep along
 near-mechanisms for hundreds of steps after their stress has stopped moving.
-The tangent comes from static condensation, reusing the last Newton factorisation
+The tangent comes from static condensation (condensation.py), reusing the last Newton factorisation
 when that was a full exact step of negligible length; the interior sensitivity dx/dF
 is also the predictor for the next F.  Tried and measured worse here:
 Levenberg–Marquardt shifts, |D| (saddle-free) steps, minimal-shift steps, and a
@@ -45,19 +45,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from fenicsfiber.networks.condensation import stress_and_tangent
 from fenicsfiber.networks.energy_terms import (
-    add_boundary_virial,
     add_tether,
     assemble,
     energy_change,
-    fiber_state,
-    fiber_stiffness,
     positions,
     residual_max,
     strain_size,
     stress_change,
 )
-from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve, solve_columns as _solve_columns
+from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve
 from fenicsfiber.networks.sparse_ldl import solve_upper as _solve_upper
 
 
@@ -235,9 +233,9 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     # the converged state, or after a full exact Newton step of negligible length the
     # factorisation of that step (off by O(last step)).  The tangent keeps every soft
     # mode: only exact mechanisms are dropped
-    _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
-                        tau, dtau, sens, code == CONVERGED and want_tangent,
-                        code == CONVERGED and want_sensitivity)
+    stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
+                       tau, dtau, sens, code == CONVERGED and want_tangent,
+                       code == CONVERGED and want_sensitivity)
     return code, it, res, escapes
 
 
@@ -296,82 +294,6 @@ def _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, nod
             return True
         a *= 0.5
     return False
-
-
-@njit(cache=True)
-def _stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
-                        tau, dtau, sens, want_tangent, want_sensitivity):
-    ndof = len(colptr) - 1
-    n = np.empty(3)
-    tau[:, :] = 0.0
-    M = np.zeros((3, 3))  # Σ_b X_b ⊗ f_b
-    need_z = want_tangent or want_sensitivity
-    R = np.zeros((ndof, 9)) if need_z else np.zeros((0, 9))
-    Kf = np.empty((3, 3))
-    for f in range(fibers.shape[0]):
-        p, q = fibers[f, 0], fibers[f, 1]
-        dp, dq = node_dof[p], node_dof[q]
-        if dp >= 0 and dq >= 0:
-            continue
-        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
-        add_boundary_virial(pos, node_dof, p, q, T, n, inv_a2, tau)
-        add_boundary_virial(X, node_dof, p, q, T, n, 1.0, M)
-        if need_z and (dp >= 0 or dq >= 0):
-            fiber_stiffness(k, T, l, n, Kf)
-            a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
-            da = node_dof[a]
-            for r in range(3):
-                for kk in range(3):
-                    for ll in range(3):
-                        R[da + r, 3 * kk + ll] += Kf[r, kk] * X[b, ll]
-    if not need_z:
-        return
-    if kt != 0.0:  # the tethers' anchors F X move with F too
-        for a in range(X.shape[0]):
-            d = node_dof[a]
-            if d >= 0:
-                for r in range(3):
-                    for ll in range(3):
-                        R[d + r, 3 * r + ll] += kt * X[a, ll]
-    Z = R  # solved in place: Z = K⁻¹ R = dx_int/dF
-    _solve_columns(colptr, rowidx, Lv, signs, Z)
-    if want_sensitivity:
-        for i in range(ndof):
-            for c in range(9):
-                sens[i, c] = Z[i, c]
-    if not want_tangent:
-        return
-    dtau[:] = 0.0
-    for i in range(3):
-        for j in range(3):
-            for ll in range(3):
-                dtau[27 * i + 9 * j + 3 * i + ll] += inv_a2 * M[ll, j]
-    Va = np.empty((3, 9))
-    Vo = np.empty((3, 9))
-    for f in range(fibers.shape[0]):
-        p, q = fibers[f, 0], fibers[f, 1]
-        if node_dof[p] >= 0 and node_dof[q] >= 0:
-            continue
-        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
-        fiber_stiffness(k, T, l, n, Kf)
-        for a, o in ((p, q), (q, p)):
-            if node_dof[a] >= 0:
-                continue
-            for V, node in ((Va, a), (Vo, o)):
-                d = node_dof[node]
-                for r in range(3):
-                    for c in range(9):
-                        if d >= 0:
-                            V[r, c] = Z[d + r, c]
-                        else:
-                            V[r, c] = X[node, c % 3] if c // 3 == r else 0.0
-            for j in range(3):
-                for c in range(9):
-                    s = 0.0
-                    for r in range(3):
-                        s += Kf[j, r] * (Va[r, c] - Vo[r, c])
-                    for i in range(3):
-                        dtau[27 * i + 9 * j + c] += inv_a2 * pos[a, i] * s
 
 
 #: LDLᵀ pivots below this fraction of their diagonal are dropped as mechanisms (the

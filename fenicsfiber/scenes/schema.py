@@ -53,6 +53,7 @@ PRESETS = {
     # h = 200 µm its first step's noise-limited state was a saddle in 2 of 6 runs, which the
     # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
     # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value
+    #
     # snes_rtol: growth's residual stalls on its networks' stress noise (1.4e-3 of the load
     # scale at h = 10 µm, 6.5e-3 at 200 µm) far above 1e-4, where only the stall test ended
     # Newton (its step test is this number × ‖u‖); 3e-3 meets the tolerance sooner: at

@@ -1,7 +1,8 @@
 """Fiber-model traction runs: error against wall time for each accuracy knob, with the
 statistical floor of the network draw.
 
-One knob at a time is moved from the paper's settings (``preset = "paper"``): load steps, FA
+One knob at a time is moved from the paper's settings (``preset = "paper"``, or with
+``--preset default`` from the default preset's, which makes growth affordable): load steps, FA
 element size, library size, network-solver tolerance and macro (SNES) tolerance.  The
 error of each metric — FA displacement ū_FA, FA σ1 (nodal), Δα over the top block and
 the |u| ≥ 0.9 µm depth — is taken against that knob's tightest value (the other knobs
@@ -11,13 +12,13 @@ settings; an error below their spread (SD) is not worth paying for, and the tabl
 marks it.
 
     NUMBA_NUM_THREADS=1 .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/fiber_error_vs_time.py \\
-        --model delaunay --thickness 10 [--knobs steps mesh] [--quick]
+        --model delaunay --thickness 10 [--knobs steps mesh] [--preset default] [--quick]
 
 Runs are saved under --work (default /tmp/fenicsfiber-benchmark) in folders named by
 their physics fingerprint, so a killed study reruns only what is missing and the same
 physics under two knobs (library 50, seeds' default, steps 55) runs once.  A setting
 that fails is recorded as failed; each knob's reference is its tightest converged value.  Writes
-benchmarks/fiber_error_vs_time_<model>_h<h>.json and .png.  ``--quick`` is a smoke
+benchmarks/fiber_error_vs_time_<model>_h<h>[_default].json and .png.  ``--quick`` is a smoke
 version (coarse mesh, few networks) for checking the script, not for its numbers.
 """
 
@@ -60,7 +61,7 @@ def knobs(model: str) -> dict:
         # to the Newton tolerance by construction (the exact pass), so this measures its cost
         "skip_tol": [(f"{t:g}", {"network.solver.skip_tol": t}) for t in (3e-2, 1e-2, 1e-3, 0.0)],
         # the knobs combined: the default preset's steps and macro tolerance against the paper's
-        "preset": [("default", {"preset": "default"}), ("paper", {})],
+        "preset": [("default", {"preset": "default"}), ("paper", {"preset": "paper"})],
     }
 
 
@@ -70,9 +71,9 @@ SEEDS = [("placement", {"network.placement_seed": s}) for s in (1, 2)] + \
 QUICK = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "network.count": 6, "loading.steps": 3}
 
 
-def run(model, thickness, name, overrides, work, quick, comm):
+def run(model, thickness, name, overrides, work, quick, comm, preset="paper"):
     scene_file = REPO / "demos" / f"{model}_traction.toml"
-    base = {"preset": "paper", "geometry.thickness": thickness, "output.xdmf": False, "output.pictures": False,
+    base = {"preset": preset, "geometry.thickness": thickness, "output.xdmf": False, "output.pictures": False,
             "output.checkpoint_every": 0, "output.directory": str(work), **(QUICK if quick else {})}
     # the run folder is named by the physics, so that the same run under two names (the
     # library knob's 50, the seeds' default, the steps knob's 55) is run once
@@ -110,14 +111,18 @@ def main():
     parser.add_argument("--values", nargs="+", default=None,
                         help="only these values (labels, e.g. --knobs steps --values 1 5 55); the last is the reference")
     parser.add_argument("--no-seeds", action="store_true", help="skip the statistical floor")
+    parser.add_argument("--preset", choices=["paper", "default"], default="paper",
+                        help="the settings each knob is moved from")
     parser.add_argument("--quick", action="store_true", help="coarse smoke version (numbers not meaningful)")
     parser.add_argument("--work", default="/tmp/fenicsfiber-benchmark")
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
-    tag = f"{args.model}_h{args.thickness:g}" + ("_quick" if args.quick else "")
+    tag = (f"{args.model}_h{args.thickness:g}" + ("_default" if args.preset == "default" else "")
+           + ("_quick" if args.quick else ""))
     work = Path(args.work) / tag
     out = REPO / "benchmarks" / f"fiber_error_vs_time_{tag}.json"
     study = {"model": args.model, "thickness_um": args.thickness, "ranks": comm.size, "quick": args.quick,
+             "preset": args.preset,
              "knobs": {}, "seeds": []}
     chosen = knobs(args.model)
     for knob in args.knobs or list(chosen):
@@ -126,7 +131,7 @@ def main():
         values = [v for v in chosen[knob] if args.values is None or v[0] in args.values]
         if args.quick and knob == "mesh":
             values = [(label, {**o, "geometry.coarse_size": 8.0}) for label, o in values]
-        records = [run(args.model, args.thickness, f"{knob}_{label}", o, work, args.quick, comm)
+        records = [run(args.model, args.thickness, f"{knob}_{label}", o, work, args.quick, comm, args.preset)
                    for label, o in values]
         reference = next(r for r in reversed(records) if "failed" not in r)  # the tightest that converged
         for r in records:
@@ -137,9 +142,9 @@ def main():
     if not args.no_seeds:
         if comm.rank == 0:
             print("seeds:", flush=True)
-        paper = run(args.model, args.thickness, "seed_default", {}, work, args.quick, comm)
-        study["seeds"] = [paper] + [run(args.model, args.thickness, f"seed_{kind}_{list(o.values())[0]}", o, work,
-                                        args.quick, comm) for kind, o in SEEDS]
+        drawn = run(args.model, args.thickness, "seed_default", {}, work, args.quick, comm, args.preset)
+        study["seeds"] = [drawn] + [run(args.model, args.thickness, f"seed_{kind}_{list(o.values())[0]}", o, work,
+                                        args.quick, comm, args.preset) for kind, o in SEEDS]
         values = {k: np.array([r[k] for r in study["seeds"] if r[k] is not None]) for k in METRICS}
         study["floor"] = {k: float(v.std(ddof=1) / abs(v.mean())) if len(v) > 1 and v.mean() else None
                           for k, v in values.items()}
@@ -190,7 +195,8 @@ def picture(study, path: Path) -> None:
             ax.axhline(study["floor"][metric], color="grey", ls="--", label="seed spread (SD)")
         ax.set_xlabel("wall time (s)")
         ax.set_ylabel(f"relative error of {metric}")
-        ax.set_title(f"{study['model']}, h = {study['thickness_um']:g} µm, {study['ranks']} rank(s)")
+        ax.set_title(f"{study['model']}, h = {study['thickness_um']:g} µm, from the "
+                     f"{study.get('preset', 'paper')} preset, {study['ranks']} rank(s)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

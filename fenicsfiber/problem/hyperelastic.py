@@ -37,6 +37,7 @@ from fenicsfiber.errors import SceneError
 from fenicsfiber.problem.convergence import ScaledConvergence
 from fenicsfiber.problem.distortion import CRUSHED_J, VolumeChange
 from fenicsfiber.problem.inertia import TangentInertia
+from fenicsfiber.problem.nullspace import rigid_body_modes
 from fenicsfiber.problem.protocols import (
     LinearisingMaterial,
     QuadraturePointMaterial,
@@ -91,27 +92,6 @@ def check_locking(volumetric_integration: str, nu: float, field: str = "material
         raise SceneError(f"{field} = {nu} >= {LOCKING_NU} with solver.volumetric_integration = 'full' locks "
                          "(volumetric stiffness at all 8 Gauss points of a P1 hexahedron); use 'reduced' "
                          f"or {field} < {LOCKING_NU}")
-
-
-def rigid_body_modes(V) -> PETSc.NullSpace:
-    """The six rigid-body motions of a P1 vector space (3 translations, 3 rotations),
-    orthonormalised: the near-null space an algebraic multigrid preconditioner needs
-    to coarsen elasticity well (with ``pc_type = gamg``)."""
-    from dolfinx import la
-
-    owned = V.dofmap.index_map.size_local
-    x = V.tabulate_dof_coordinates()[:owned]
-    modes = [la.vector(V.dofmap.index_map, V.dofmap.index_map_bs) for _ in range(6)]
-    for mode in modes:
-        mode.array[:] = 0.0
-    for i in range(3):
-        modes[i].array[:3 * owned].reshape(-1, 3)[:, i] = 1.0
-    for k, (i, j) in enumerate(((0, 1), (1, 2), (2, 0))):  # rotation in the (i, j) plane
-        rotation = modes[3 + k].array[:3 * owned].reshape(-1, 3)
-        rotation[:, i], rotation[:, j] = -x[:, j], x[:, i]
-    la.orthonormalize(modes)
-    vectors = [PETSc.Vec().createWithArray(m.array[:3 * owned].copy(), bsize=3, comm=V.mesh.comm) for m in modes]
-    return PETSc.NullSpace().create(vectors=vectors, comm=V.mesh.comm)
 
 
 class HyperelasticProblem:

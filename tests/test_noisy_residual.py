@@ -160,3 +160,13 @@ def test_a_step_that_stalls_on_the_noise_is_retried_with_the_material_tightened(
     assert all(r.tightened and r.cutbacks == 0 for r in history)
     assert material.calls == ["tighten", "relax"] * 2 and material.noise == 1e-6
     assert norm(u - smooth) <= 1e-8 * norm(smooth)
+
+
+def test_a_noise_floor_of_a_few_percent_of_the_load_is_still_accepted_on_its_step(smooth):
+    """Noise 5e-3: the residual stalls at 1.6–1.8e-2 of the load scale (measured; above the
+    former stall bound of 1e-2, which growth's library seed 2017 exceeded at h = 10 µm with
+    1.3–1.8e-2), with Newton steps of 2.4–2.9e-3 of ‖u‖, below snes_rtol·‖u‖: accepted on
+    the step, and u as accurate as snes_rtol asks."""
+    u, history = solve(5e-3, 5e-3)
+    assert any(r.noise_limited for r in history)
+    assert norm(u - smooth) <= 5e-3 * norm(smooth)

@@ -32,9 +32,11 @@ ROUNDOFF = 1e3
 #: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
 STEP_TEST_RESIDUAL = 1e-6
 #: A stagnated residual (not below STALL_RATIO of the last one) is accepted when the step is
-#: below snes_rtol·‖u‖ and ‖R‖ is below this fraction of the load scale (measured floor of the
-#: growth networks on the paper mesh, h = 10 µm, 6608 networks: 1.4e-3 of it at λ 0.2).
-STALL_RESIDUAL = 1e-2
+#: below snes_rtol·‖u‖ and ‖R‖ is below this fraction of the load scale. Measured floors of
+#: the growth networks on the paper mesh: 1.4e-3 of it at h = 10 µm, λ 0.2, and 6.5e-3 at
+#: 200 µm with the demo's library; 1.3–1.8e-2 at h = 10 µm, λ 0.2, with library seed 2017,
+#: which the former bound of 1e-2 refused: 25 Newton iterations there, then a cut-back
+STALL_RESIDUAL = 5e-2
 STALL_RATIO = 0.5
 
 _log = logging.getLogger(__name__)

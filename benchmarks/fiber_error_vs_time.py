@@ -3,7 +3,7 @@ statistical floor of the network draw.
 
 One knob at a time is moved from the paper's settings (``preset = "paper"``, or with
 ``--preset default`` from the default preset's, which makes growth affordable): load steps, FA
-element size, library size, network-solver tolerance and macro (SNES) tolerance.  The
+element size, mesh layout, library size, network-solver tolerance and macro (SNES) tolerance.  The
 error of each metric — FA displacement ū_FA, FA σ1 (nodal), Δα over the top block and
 the |u| ≥ 0.9 µm depth — is taken against that knob's tightest value (the other knobs
 at the scene's settings), so each curve shows what that knob alone costs.  The floor:
@@ -54,6 +54,9 @@ def knobs(model: str) -> dict:
         **({"stress_tol": stress_tolerance} if model == "growth" else {}),
         # the FA band (6 µm) stays an integer number of elements: 4, 6, 10, 15
         "mesh": [(f"{s:g}", {"geometry.fine_size": s}) for s in (1.5, 1.0, 0.6, 0.4)],
+        # the far field: unstructured quads graded away from the refined patch, against the
+        # tensor product whose refined columns and rows run through the whole block
+        "layout": [(name, {"geometry.layout": name}) for name in ("local", "tensor")],
         "library": [(str(n), {"network.count": n}) for n in (10, 25, 50, 100)],
         "network_tol": network_tolerance,
         "macro_tol": [(f"{t:g}", {"solver.petsc_options.snes_rtol": t}) for t in (1e-3, 1e-4, 1e-6, 1e-8, 1e-10)],

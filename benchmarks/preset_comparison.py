@@ -2,8 +2,9 @@
 
 Pairs the finished traction runs of two result folders by run folder (``<scene>_h<h>``),
 checks that each pair differs only in what a preset sets (``loading.steps``, the macro
-``snes_rtol`` and growth's network ``stress_rtol``: schema.PRESET_FIELDS; same physics,
-mesh, library, otherwise the same network solver), and prints per model
+``snes_rtol``, growth's network ``stress_rtol`` and the mesh's ``geometry.layout``:
+schema.PRESET_FIELDS; same physics, element sizes, library, otherwise the same network
+solver), and prints per model
 and thickness the FA displacement ū_FA, the FA σ1 (nodal mean), Δα over the top block
 and the |u| ≥ 0.9 µm depth under both presets with the default's relative error, and
 the wall times; writes the table as JSON.  The runs themselves come from ``compare``:

@@ -75,3 +75,23 @@ def test_nodal_extrapolation_is_exact_for_trilinear_fields():
     X = problem.V.tabulate_dof_coordinates()
     assert np.allclose(nodal[:, 0, 1], field(X), atol=1e-12)
     problem.destroy()
+
+
+@pytest.mark.parametrize("layout", ["tensor", "local"])
+def test_depth_of_a_linear_field_is_exact_below_the_refined_patch(layout):
+    """|u| = a + b·y (exact in Q1 on any hexahedral mesh) crosses 0.9 µm at depth 0.6 h,
+    30 µm below the top of a 50 µm gel: far below the refined patch, where the local
+    layout has no node columns and the depth comes from points inside the cells."""
+    import dolfinx.fem as fem
+
+    from fenicsfiber.analysis.traction import traction_metrics
+    from fenicsfiber.mesh import GelGeometry, build_gel_mesh
+
+    h = 50.0
+    gel = build_gel_mesh(GelGeometry(thickness=h, fine_size=1.0, coarse_size=6.0, layout=layout))
+    V = fem.functionspace(gel.mesh, ("Lagrange", 1, (3,)))
+    u = fem.Function(V)
+    u.interpolate(lambda X: np.vstack([0.1 + 2.0 / h * X[1], np.zeros_like(X[0]), np.zeros_like(X[0])]))
+    metrics = traction_metrics(gel, u)
+    assert metrics["depth_u_above_threshold_um"] == pytest.approx(0.6 * h, rel=1e-9)
+    assert metrics["fa_displacement_mean_um"] == pytest.approx(2.1, rel=1e-12)

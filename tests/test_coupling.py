@@ -1,6 +1,8 @@
 """Networks at quadrature points against a pure-UFL twin of the same constitutive law."""
 
 import dataclasses
+
+import basix
 import numpy as np
 import pytest
 import ufl
@@ -138,12 +140,34 @@ def test_solution_matches_ufl_twin_with_quadratic_convergence():
         assert nonzero[-1] / nonzero[-2] ** 2 < 1e2 * max(1.0, nonzero[-2] / nonzero[-3] ** 2)
 
 
-def test_assignment_is_partition_independent():
-    ids = network_assignment(np.array([5, 0, 17]), 8, 7, seed=3)
-    again = network_assignment(np.array([17, 5]), 8, 7, seed=3)
-    assert np.array_equal(ids[16:24], again[:8]) and np.array_equal(ids[:8], again[8:])
-    assert ids.min() >= 0 and ids.max() < 7 and len(np.unique(ids)) > 3
-    assert not np.array_equal(ids, network_assignment(np.array([5, 0, 17]), 8, 7, seed=4))
+def test_assignment_depends_on_the_point_and_the_seed_only():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(0.0, 75.0, (4000, 3))
+    ids = network_assignment(points, 7, seed=3)
+    order = rng.permutation(len(points))  # another partition or numbering: the same networks
+    assert np.array_equal(network_assignment(points[order], 7, seed=3), ids[order])
+    # round-off of the coordinates (two meshes built along different extrusions) changes nothing
+    assert np.array_equal(network_assignment(points * (1 + 1e-15), 7, seed=3), ids)
+    counts = np.bincount(ids, minlength=7)
+    assert ids.min() >= 0 and ids.max() < 7 and counts.min() > 0.8 * len(points) / 7
+    assert np.mean(ids != network_assignment(points, 7, seed=4)) > 0.7  # a new draw for another seed
+
+
+def test_both_mesh_layouts_put_the_same_networks_in_their_common_refined_patch():
+    from fenicsfiber.coupling.network_stress import FULL_DEGREE
+
+    points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+    placed = []
+    for layout in ("tensor", "local"):
+        gel = build_gel_mesh(GelGeometry(thickness=30.0, layout=layout))
+        cells = np.arange(gel.mesh.topology.index_map(3).size_local, dtype=np.int32)
+        where = fem.Expression(ufl.SpatialCoordinate(gel.mesh), points).eval(gel.mesh, cells).reshape(-1, 3)
+        g = gel.geometry
+        patch = (where[:, 0] < g.refined_length) & (where[:, 1] > g.thickness - g.refined_depth)
+        pairs = np.column_stack([np.round(where[patch], 6), network_assignment(where[patch], 50, seed=0)])
+        placed.append(np.concatenate(MPI.COMM_WORLD.allgather(pairs)))
+    tensor, local = (p[np.lexsort(p.T[::-1])] for p in placed)
+    assert len(tensor) == 40 * 9 * 8 and np.array_equal(tensor, local)
 
 
 def small_gel(comm):

@@ -77,3 +77,67 @@ def test_write_msh(tmp_path):
     path = write_gel_msh(GelGeometry(thickness=5.0, fine_size=1.5, coarse_size=6.0), tmp_path / "gel.msh")
     text = path.read_text()
     assert "$Elements" in text and '"top"' in text
+
+
+def corner_jacobians(gel):
+    """Scaled Jacobian determinant at each corner of each local hexahedron (DOLFINx's
+    tensor-product vertex order: v0 = (0,0,0), v1 = (1,0,0), v2 = (0,1,0), v4 = (0,0,1))."""
+    x = gel.mesh.geometry.x[gel.mesh.geometry.dofmaps[0]]  # (cells, 8, 3)
+    scaled = []
+    for c in range(8):
+        i, j, k = c & 1, (c >> 1) & 1, (c >> 2) & 1
+        edges = [x[:, c ^ bit] - x[:, c] for bit in (1, 2, 4)]
+        # the edge towards the other side points "backwards" where the corner sits at 1
+        edges = [e * (-1.0 if s else 1.0) for e, s in zip(edges, (i, j, k))]
+        det = np.einsum("ni,ni->n", np.cross(edges[0], edges[1]), edges[2])
+        scaled.append(det / np.prod([np.linalg.norm(e, axis=1) for e in edges], axis=0))
+    return np.array(scaled)
+
+
+@pytest.mark.parametrize("thickness, extra", [(0.7, {}), (10.0, {}), (123.4, {}), (10.0, {"refined_length": 75.0}),
+                                              (3.0, {"growth_rate": 1.0, "coarse_size": 1.0})])
+def test_local_layout_is_a_valid_hexahedral_block(thickness, extra):
+    import dolfinx.fem as fem
+    import ufl
+
+    g = GelGeometry(thickness=thickness, layout="local", **{"fine_size": 1.0, "coarse_size": 6.0, **extra})
+    gel = build_gel_mesh(g)
+    m = gel.mesh
+
+    def total(form):
+        return m.comm.allreduce(fem.assemble_scalar(fem.form(form)), op=MPI.SUM)
+
+    assert total(1.0 * ufl.dx(domain=m)) == pytest.approx(g.length * g.width * thickness, rel=1e-12)
+    faces = {"left": g.width * thickness, "right": g.width * thickness, "bottom": g.length * g.width,
+             "top": g.length * g.width, "front": g.length * thickness, "back": g.length * thickness}
+    for name, area in faces.items():
+        ds = ufl.ds(domain=m, subdomain_data=gel.facet_tags, subdomain_id=FACET_TAGS[name])
+        assert total(1.0 * ds) == pytest.approx(area, rel=1e-12), name
+    z = m.geometry.x[:, 2]
+    assert np.all(np.isclose(z, 0.0) | np.isclose(z, g.width))  # one element through the width
+    quality = corner_jacobians(gel)
+    assert m.comm.allreduce(float(quality.min()), op=MPI.MIN) > 0.25  # none inverted or collapsed
+    vertices = dmesh.locate_entities_boundary(m, 0, gel.top_fa_marker())
+    assert owned_count(gel, 0, vertices) == 14  # the FA band's 7 node lines × 2, as in the tensor layout
+
+
+def test_local_layout_keeps_the_tensor_layouts_refined_elements_and_drops_far_ones():
+    """At the paper's sizes the refined patch is the tensor layout's 40 columns × 9 rows
+    (plus a tenth row below, for the even counts the quad recombination needs); at
+    h = 200 µm the whole mesh has fewer than half the tensor layout's cells."""
+    tensor, local = (build_gel_mesh(GelGeometry(thickness=200.0, layout=layout)) for layout in ("tensor", "local"))
+    g = local.geometry
+
+    def refined(gel):
+        m = gel.mesh
+        owned = np.arange(m.topology.index_map(3).size_local)
+        corners = m.geometry.x[m.geometry.dofmaps[0][owned]]
+        inside = np.all((corners[:, :, 0] <= g.refined_length + 1e-9)
+                        & (corners[:, :, 1] >= g.thickness - g.refined_depth - 1e-9), axis=1)
+        boxes = np.round(np.concatenate([corners[inside].min(axis=1), corners[inside].max(axis=1)], axis=1), 9)
+        return sorted(map(tuple, np.concatenate(m.comm.allgather(boxes))))
+
+    assert refined(local) == refined(tensor) and len(refined(tensor)) == 40 * 9
+    cells = [gel.mesh.topology.index_map(3).size_global for gel in (tensor, local)]
+    assert cells[1] < 0.5 * cells[0]
+    assert corner_jacobians(local).min() > 0.25

@@ -42,6 +42,9 @@ def test_preset_fills_in_only_what_the_scene_leaves_out(tmp_path):
     default, paper = load_scene(SWEEP), load_scene(SWEEP, {"preset": "paper"})
     assert (default.loading.steps, default.solver["petsc_options"]["snes_rtol"]) == (5, 1e-4)
     assert paper.loading.steps == 55 and "snes_rtol" not in paper.solver["petsc_options"]  # the problem's 1e-10
+    # the mesh: the paper preset keeps the tensor layout of every earlier run
+    assert (default.geometry.layout, paper.geometry.layout) == ("local", "tensor")
+    assert load_scene(SWEEP, {"geometry.layout": "tensor"}).geometry.layout == "tensor"
     given = load_scene(SWEEP, {"preset": "paper", "loading.steps": 7, "solver.petsc_options.snes_rtol": 1e-6})
     assert (given.loading.steps, given.solver["petsc_options"]["snes_rtol"]) == (7, 1e-6)
     growth = load_scene(REPO / "demos" / "growth_traction.toml", {"preset": "paper"})
@@ -69,7 +72,8 @@ def test_preset_fills_in_only_what_the_scene_leaves_out(tmp_path):
     assert load_scene(SHEAR, {"preset": "paper"}).loading == load_scene(SHEAR).loading
     assert "snes_rtol" not in load_scene(SHEAR).solver["petsc_options"]
     # the preset is resolved away: the same numbers under another preset are the same run
-    spelled = load_scene(SWEEP, {"preset": "paper", "loading.steps": 5, "solver.petsc_options.snes_rtol": 1e-4})
+    spelled = load_scene(SWEEP, {"preset": "paper", "loading.steps": 5, "solver.petsc_options.snes_rtol": 1e-4,
+                                 "geometry.layout": "local"})
     assert spelled.fingerprint == default.fingerprint != paper.fingerprint
     # a section that is not a table is reported as such, not filled in
     with pytest.raises(SceneError, match="solver must be a table"):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fenicsfiber.analysis.traction import _gather, fa_cells
+from fenicsfiber.analysis.traction import _gather, fa_cells, top_cells
 
 
 def point_measures(material, F):
@@ -66,14 +66,16 @@ def microstructure_metrics(gel_mesh, material, F, threshold: float = 0.1) -> tup
     centres = domain.geometry.x[domain.geometry.dofmaps[0][material.cells]].mean(axis=1)
     points = F.shape[0] // len(material.cells)
     fa_forces = force_statistics(material, F, [c * points + q for c in fa_cells(gel_mesh) for q in range(points)])
-    data = _gather(domain.comm, np.column_stack([centres, delta, alpha]))
+    on_top = np.isin(material.cells, top_cells(gel_mesh))
+    data = _gather(domain.comm, np.column_stack([centres, delta, alpha, on_top]))
     fa = domain.comm.gather(fa_forces, root=0)
     result = None
     if domain.comm.rank == 0:
         x, y, d, a = data[:, 0], data[:, 1], data[:, 3], data[:, 4]
         depth = g.thickness - y
-        top_row = depth <= depth.min() + 1e-9
-        band = top_row & (x <= g.fa_end)
+        # the top row: cells with a face on the top surface (on the local layout's unstructured
+        # part a flat top cell can have its centre nearer the top than the refined row's)
+        band = (data[:, 5] > 0.5) & (x <= g.fa_end)
         fa = [s for part in fa for s in part]
         result = {
             "delta_alpha_top_elements_to_fa_end": float(d[band].mean()),

@@ -21,9 +21,18 @@ def _gather(comm, array):
 
 def fa_cells(gel_mesh) -> np.ndarray:
     """Owned cells that have a face on the top surface inside the FA band."""
+    return top_cells(gel_mesh, gel_mesh.top_fa_marker())
+
+
+def top_cells(gel_mesh, marker=None) -> np.ndarray:
+    """Owned cells with a face on the top surface (where ``marker`` holds, if given)."""
     domain = gel_mesh.mesh
     tdim = domain.topology.dim
-    facets = dmesh.locate_entities_boundary(domain, tdim - 1, gel_mesh.top_fa_marker())
+    g = gel_mesh.geometry
+    if marker is None:
+        def marker(X):
+            return np.isclose(X[1], g.thickness, atol=1e-6 * g.length)
+    facets = dmesh.locate_entities_boundary(domain, tdim - 1, marker)
     domain.topology.create_connectivity(tdim - 1, tdim)
     f2c = domain.topology.connectivity(tdim - 1, tdim)
     cells = np.unique(np.concatenate([f2c.links(f) for f in facets])) if len(facets) else np.empty(0, np.int32)
@@ -61,6 +70,7 @@ def traction_metrics(gel_mesh, u, nodal_stress=None, gauss_stress=None, total_fo
     if nodal_stress is not None:
         cols.append(max_principal(nodal_stress[:owned])[:, None])
     data = _gather(comm, np.hstack(cols))
+    columns, levels = _fa_columns(gel_mesh, u, data)
     gauss_fa = None
     if gauss_stress is not None:
         gauss_fa = _gather(comm, max_principal(gauss_stress[fa_cells(gel_mesh)]).ravel())
@@ -82,8 +92,7 @@ def traction_metrics(gel_mesh, u, nodal_stress=None, gauss_stress=None, total_fo
             # K_eff = (F/A)/(ū/r̄): traction over the FA's mean shear strain (kPa).
             "effective_stiffness_kPa": float((total_force / g.fa_area) / (u_fa.mean() / g.fa_mean_radius)),
             "depth_u_above_threshold_um": max(
-                depth_above(g.thickness - X[col, 1], umag[col], depth_threshold)
-                for col in _columns(X, in_band)
+                depth_above(g.thickness - levels, values, depth_threshold) for values in columns
             ),
             "depth_threshold_um": depth_threshold,
         }
@@ -97,12 +106,50 @@ def traction_metrics(gel_mesh, u, nodal_stress=None, gauss_stress=None, total_fo
     return comm.bcast(result, root=0)
 
 
-def _columns(X, mask):
-    """Index arrays of the vertical node columns (same x and z) selected by ``mask``."""
-    keys = np.round(X[mask][:, [0, 2]], 9)
-    idx = np.nonzero(mask)[0]
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    return [idx[inverse.ravel() == k] for k in range(inverse.max() + 1)]
+def _fa_columns(gel_mesh, u, data):
+    """|u| down the vertical lines through the FA's top nodes (rank 0: (columns, y levels);
+    elsewhere (None, None)), sampled at every y at which the mesh has a node: on the
+    tensor layout these are the nodes of each column, on the local one (no node columns
+    below the refined patch) points inside the cells.  Collective."""
+    g = gel_mesh.geometry
+    points = None
+    if gel_mesh.mesh.comm.rank == 0:
+        X = data[:, :3]
+        tol = 1e-6 * g.length
+        tops = X[np.isclose(X[:, 1], g.thickness, atol=tol) & (X[:, 0] >= g.fa_start - tol)
+                 & (X[:, 0] <= g.fa_end + tol)]
+        levels = np.unique(np.round(X[:, 1], 9))
+        points = np.array([[x, y, z] for x, _, z in tops for y in levels])
+    points = gel_mesh.mesh.comm.bcast(points, root=0)
+    values = displacement_magnitude_at(u, points)
+    if values is None:
+        return None, None
+    return values.reshape(-1, len(levels)), levels
+
+
+def displacement_magnitude_at(u, points: np.ndarray) -> np.ndarray | None:
+    """|u| (µm) at ``points`` (n, 3), the same on every rank; on rank 0, None elsewhere.
+    Collective: each rank evaluates the points in its owned cells."""
+    from dolfinx import geometry
+
+    domain = u.function_space.mesh
+    comm = domain.comm
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    owned = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+    tree = geometry.bb_tree(domain, 3, entities=owned)
+    hits = geometry.compute_colliding_cells(domain, geometry.compute_collisions_points(tree, points), points)
+    found = np.nonzero(np.diff(hits.offsets))[0]
+    cells = hits.array[hits.offsets[found]].astype(np.int32)
+    values = np.linalg.norm(u.eval(points[found], cells), axis=1) if len(found) else np.empty(0)
+    found, values = comm.gather(found, root=0), comm.gather(values, root=0)
+    if comm.rank != 0:
+        return None
+    result = np.full(len(points), np.nan)
+    for where, value in zip(found, values):
+        result[where] = value
+    if np.isnan(result).any():
+        raise RuntimeError(f"{int(np.isnan(result).sum())} sample point(s) lie in no cell of the gel")
+    return result
 
 
 def top_surface_profile(gel_mesh, u):

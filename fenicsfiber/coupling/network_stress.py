@@ -39,18 +39,30 @@ _log = logging.getLogger(__name__)
 TIGHTEN_FACTOR = 1e-2
 
 
-def network_assignment(original_cells: np.ndarray, points: int, library_size: int, seed: int = 0) -> np.ndarray:
-    """Library index of the network at each (cell, point), from the cell's original
-    (input) index and the point index only, so it does not depend on the partition."""
-    cell = np.asarray(original_cells, np.uint64)[:, None]
-    point = np.arange(points, dtype=np.uint64)[None, :]
-    key = (cell * np.uint64(points) + point) ^ np.uint64(seed * 0x9E3779B97F4A7C15 % 2**64)
-    # splitmix64 finaliser: a well-mixed, deterministic hash
+#: Gauss point coordinates are rounded to this (µm) before hashing: far above the round-off
+#: of two meshes' node coordinates built along different extrusions (~1e-14 µm), far below
+#: any element size.
+PLACEMENT_RESOLUTION = 1e-6
+
+
+def network_assignment(points: np.ndarray, library_size: int, seed: int = 0) -> np.ndarray:
+    """Library index of the network at each Gauss point, from its position (``points``,
+    (n, 3) µm, rounded to PLACEMENT_RESOLUTION) and ``seed`` only: it depends neither on
+    the partition nor on how the mesh is numbered or laid out elsewhere (the tensor and
+    local layouts share their refined patch, and with it the networks there)."""
+    grid = np.round(np.asarray(points, float).reshape(-1, 3) / PLACEMENT_RESOLUTION).astype(np.int64)
+    key = np.full(len(grid), np.uint64(seed * 0x9E3779B97F4A7C15 % 2**64))
+    for axis in range(3):
+        key = _mix(key ^ grid[:, axis].astype(np.uint64))
+    return (key % np.uint64(library_size)).astype(np.int64)
+
+
+def _mix(key: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser: a well-mixed, deterministic hash of uint64 keys."""
     with np.errstate(over="ignore"):
         key = (key ^ (key >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
         key = (key ^ (key >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        key = key ^ (key >> np.uint64(31))
-    return (key % np.uint64(library_size)).astype(np.int64).ravel()
+        return key ^ (key >> np.uint64(31))
 
 
 class NetworkStress:
@@ -67,7 +79,8 @@ class NetworkStress:
         npts = len(self.points)
         self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
         original = np.asarray(domain.topology.original_cell_index)[self.cells]
-        ids = network_assignment(original, npts, len(library.networks), seed)
+        where = fem.Expression(ufl.SpatialCoordinate(domain), self.points).eval(domain, self.cells)
+        ids = network_assignment(where.reshape(-1, 3), len(library.networks), seed)
         # the partition-independent key of each point (checkpoints)
         self.point_keys = (np.asarray(original, np.int64)[:, None] * npts + np.arange(npts)).ravel()
         self.model = NetworkModel(library, fibers, ids, options)

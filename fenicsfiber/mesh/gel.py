@@ -1,15 +1,20 @@
-"""Structured hexahedral gel block built with Gmsh (units: µm).
+"""Hexahedral gel block built with Gmsh (units: µm).
 
 The block is x ∈ [0, length] (cell centre at x = 0), y ∈ [0, thickness] (top y =
-thickness), z ∈ [0, width], with exactly one element through the width.  Node
-lines are a tensor product: uniform ``fine_size`` spacing inside the refined region
-(x ≤ refined_length, y ≥ thickness − refined_depth) and geometric grading (ratio
-``growth_rate``) out to ``coarse_size``.  The focal-adhesion band edges
-(fa_start, fa_end) are always node lines, so the FA holds (n + 1) × 2 nodes.
+thickness), z ∈ [0, width], with exactly one element through the width: an x–y
+section meshed in quadrilaterals and extruded by one layer.  Two layouts of the section:
 
-The hexahedra come from Gmsh layered extrusion with recombination — the
-structured (transfinite) mesh with node positions we choose exactly, which
-Gmsh's transfinite progression cannot express for a uniform-then-graded line.
+- ``"tensor"``: node lines are a tensor product: uniform ``fine_size`` spacing inside
+  the refined region (x ≤ refined_length, y ≥ thickness − refined_depth) and geometric
+  grading (ratio ``growth_rate``) out to ``coarse_size``, so the refined columns and
+  rows run through the whole block.  The hexahedra come from Gmsh layered extrusion with
+  recombination — the structured mesh with node positions we choose exactly, which
+  Gmsh's transfinite progression cannot express for a uniform-then-graded line.
+- ``"local"``: the refined region alone is structured (the same x node lines),
+  the rest unstructured quadrilaterals graded in size away from it (local_refinement.py).
+
+Either way the focal-adhesion band edges (fa_start, fa_end) are node lines, so the FA
+holds (n + 1) × 2 nodes.
 """
 
 from __future__ import annotations
@@ -20,7 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.validation import require_positive
+from fenicsfiber.mesh.local_refinement import add_section
+from fenicsfiber.validation import require_choice, require_positive
+
+LAYOUTS = ("tensor", "local")
 
 #: Facet tag values of the gel block's six faces.
 FACET_TAGS = {"left": 1, "right": 2, "bottom": 3, "top": 4, "front": 5, "back": 6}
@@ -28,7 +36,8 @@ FACET_TAGS = {"left": 1, "right": 2, "bottom": 3, "top": 4, "front": 5, "back": 
 
 @dataclasses.dataclass(frozen=True)
 class GelGeometry:
-    """Gel block and refinement, all in µm (paper defaults, MODEL.md §1)."""
+    """Gel block and refinement, all in µm (paper defaults, MODEL.md §1), and the layout
+    of the mesh's section ("tensor" or "local", module docstring)."""
 
     length: float = 75.0
     width: float = 4.0
@@ -40,10 +49,16 @@ class GelGeometry:
     fine_size: float = 0.6
     coarse_size: float = 4.0
     growth_rate: float = 1.2
+    # "tensor": node lines through the whole block (every run before the local layout);
+    # "local": structured only in the refined region, unstructured quads graded outside
+    # (local_refinement.py: 3776 against 1583 cells at h = 200 µm)
+    layout: str = "tensor"
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
-            require_positive(f"geometry.{field.name}", getattr(self, field.name))
+            if field.name != "layout":
+                require_positive(f"geometry.{field.name}", getattr(self, field.name))
+        require_choice("geometry.layout", self.layout, LAYOUTS)
         if not 0.0 <= self.fa_start < self.fa_end <= self.refined_length <= self.length:
             raise SceneError(
                 "geometry: need 0 <= fa_start < fa_end <= refined_length <= length, got "
@@ -111,22 +126,24 @@ def gel_node_coordinates(geometry: GelGeometry) -> tuple[np.ndarray, np.ndarray]
 
 
 def _add_gel_model(gmsh, geometry: GelGeometry) -> None:
-    """Build the structured gel in the current Gmsh model, with physical groups."""
+    """Build the gel in the current Gmsh model (hexahedra only), with physical groups."""
     x, y = gel_node_coordinates(geometry)
     geo = gmsh.model.geo
-    origin = geo.addPoint(0.0, 0.0, 0.0)
 
     def layers(nodes):
         rel = (nodes[1:] - nodes[0]) / (nodes[-1] - nodes[0])
         return [1] * len(rel), list(rel)
 
-    n, h = layers(x)
-    line = [e for e in geo.extrude([(0, origin)], geometry.length, 0, 0, n, h, recombine=True) if e[0] == 1]
-    n, h = layers(y)
-    surf = [e for e in geo.extrude(line, 0, geometry.thickness, 0, n, h, recombine=True) if e[0] == 2]
-    vol = [e for e in geo.extrude(surf, 0, 0, geometry.width, [1], recombine=True) if e[0] == 3]
+    if geometry.layout == "local":
+        surfaces = add_section(gmsh, geometry, x[x <= geometry.refined_length + 1e-9])
+    else:
+        origin = geo.addPoint(0.0, 0.0, 0.0)
+        line = [e for e in geo.extrude([(0, origin)], geometry.length, 0, 0, *layers(x), recombine=True) if e[0] == 1]
+        surfaces = [e[1] for e in geo.extrude(line, 0, geometry.thickness, 0, *layers(y), recombine=True) if e[0] == 2]
+    vol = [e for e in geo.extrude([(2, s) for s in surfaces], 0, 0, geometry.width, [1], recombine=True)
+           if e[0] == 3]
     geo.synchronize()
-    gmsh.model.addPhysicalGroup(3, [vol[0][1]], 1, name="gel")
+    gmsh.model.addPhysicalGroup(3, [tag for _, tag in vol], 1, name="gel")
 
     tol = 1e-6 * max(geometry.length, geometry.thickness)
     planes = {
@@ -142,6 +159,9 @@ def _add_gel_model(gmsh, geometry: GelGeometry) -> None:
                 tags.append(tag)
         gmsh.model.addPhysicalGroup(2, tags, FACET_TAGS[name], name=name)
     gmsh.model.mesh.generate(3)
+    types = [gmsh.model.mesh.getElementProperties(t)[0] for t in gmsh.model.mesh.getElementTypes(3)]
+    if types != ["Hexahedron 8"]:  # DOLFINx meshes hold one cell type
+        raise RuntimeError(f"gel mesh ({geometry.layout} layout) has cells {types}, not only hexahedra")
 
 
 def _with_gmsh(action):

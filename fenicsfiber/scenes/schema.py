@@ -30,11 +30,12 @@ from fenicsfiber.validation import (
 MODELS = {"continuum", "growth", "delaunay"}
 
 #: Numerical settings a focal-adhesion (traction) scene may leave to a named preset, as
-#: dotted path -> model -> number (a value the scene gives wins; a model a path does not
+#: dotted path -> model -> value (a value the scene gives wins; a model a path does not
 #: name keeps its component's own default): ``loading.steps``, the macro ``snes_rtol``
-#: (× the load scale; where a preset gives none, the problem's own 1e-10) and, for growth,
+#: (× the load scale; where a preset gives none, the problem's own 1e-10), for growth,
 #: the network ``stress_rtol`` (the paper names none: the paper preset keeps 1e-6, the
-#: setting all earlier growth runs used).  Shear scenes take none: their steps are the
+#: setting all earlier growth runs used), and the mesh's ``geometry.layout`` (the paper
+#: preset keeps the tensor layout every earlier run used).  Shear scenes take none: their steps are the
 #: curve's points, and the fits were made at the problem's tolerance (growth_shear.toml
 #: gives its own stress_rtol).
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
@@ -60,14 +61,21 @@ PRESETS = {
     # h = 10 / 30 / 50 / 200 µm 0.69 / 0.61 / 0.81 / 0.78 of 1e-4's network iterations,
     # ū_FA and σ1_FA within 2.1e-4 and 8.8e-4 of it (README, "Growth's macro tolerance").
     # Delaunay (no noise) took the same 11 Newton iterations at 3e-3 and keeps 1e-4
+    #
+    # geometry.layout: "local" refines only the 24 × 5 µm region the paper names (structured,
+    # the FA's elements the tensor layout's) and grades unstructured quads outside it: 606 /
+    # 788 / 903 / 1577 cells at h = 10 / 30 / 50 / 200 µm against 826 / 1239 / 1534 / 3776
+    # (the networks' cost is per Gauss point), the continuum's ū_FA and σ1_FA within 4.8e-4
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
                 "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3},
-                "network.solver.stress_rtol": {"growth": 1e-4}},
+                "network.solver.stress_rtol": {"growth": 1e-4},
+                "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local"}},
     # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
     # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},
               "solver.petsc_options.snes_rtol": {"growth": 1e-4},
-              "network.solver.stress_rtol": {"growth": 1e-6}},
+              "network.solver.stress_rtol": {"growth": 1e-6},
+              "geometry.layout": {"continuum": "tensor", "delaunay": "tensor", "growth": "tensor"}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
 #: scene under two presets may differ in (benchmarks/preset_comparison.py checks it).

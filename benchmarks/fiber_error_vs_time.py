@@ -55,8 +55,9 @@ def knobs(model: str) -> dict:
         # the FA band (6 µm) stays an integer number of elements: 4, 6, 10, 15
         "mesh": [(f"{s:g}", {"geometry.fine_size": s}) for s in (1.5, 1.0, 0.6, 0.4)],
         # the far field: unstructured quads graded away from the refined patch, against the
-        # tensor product whose refined columns and rows run through the whole block
-        "layout": [(name, {"geometry.layout": name}) for name in ("local", "tensor")],
+        # tensor product whose refined columns and rows run through the whole block; networks
+        # placed by position, so both hold the same ones in their common refined patch
+        "layout": [(name, {"geometry.layout": name, "network.placement": "position"}) for name in ("local", "tensor")],
         "library": [(str(n), {"network.count": n}) for n in (10, 25, 50, 100)],
         "network_tol": network_tolerance,
         "macro_tol": [(f"{t:g}", {"solver.petsc_options.snes_rtol": t}) for t in (1e-3, 1e-4, 1e-6, 1e-8, 1e-10)],

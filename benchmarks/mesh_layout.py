@@ -1,7 +1,10 @@
 """The two mesh layouts side by side: what the local layout saves and what it moves.
 
 For each model and thickness, the traction scene under the default preset with
-``geometry.layout`` "tensor" and "local" (everything else equal): cells, network
+``geometry.layout`` "tensor" and "local" (everything else equal; fiber models with
+``network.placement = "position"``, so that both layouts hold the same networks in their
+common refined patch, the FA's among them: under the default "cell" rule another layout
+is another draw of them, whose spread is the seed floor, not the mesh's error): cells, network
 iterations, wall time, and the local layout's relative difference in ū_FA, σ1_FA (nodal
 mean), Δα over the top block and the |u| ≥ 0.9 µm depth.  Prints a table and writes
 benchmarks/mesh_layout_<models>.json.
@@ -35,6 +38,8 @@ METRICS = {"u_FA": "fa_displacement_mean_um", "s1_FA": "fa_principal_stress_noda
 def run(model: str, thickness: float, layout: str, work: Path, comm) -> dict:
     overrides = {"geometry.thickness": thickness, "geometry.layout": layout, "output.xdmf": False,
                  "output.pictures": False, "output.checkpoint_every": 0, "output.directory": str(work)}
+    if model != "continuum":  # the same networks in both layouts' common refined patch
+        overrides["network.placement"] = "position"
     path = REPO / "demos" / SCENES[model]
     physics = load_scene(path, {**overrides, "name": "case"}).fingerprint
     metrics = saved_or_run(load_scene(path, {**overrides, "name": f"{model}_{physics}"}), comm, progress=False)

@@ -140,20 +140,36 @@ def test_solution_matches_ufl_twin_with_quadratic_convergence():
         assert nonzero[-1] / nonzero[-2] ** 2 < 1e2 * max(1.0, nonzero[-2] / nonzero[-3] ** 2)
 
 
-def test_assignment_depends_on_the_point_and_the_seed_only():
+def test_cell_placement_depends_on_the_cell_number_point_and_seed_only():
+    where = np.zeros((24, 3))  # unused by the "cell" rule
+    ids = network_assignment("cell", np.array([5, 0, 17]), where, 7, seed=3)
+    again = network_assignment("cell", np.array([17, 5]), where[:16], 7, seed=3)
+    assert np.array_equal(ids[16:24], again[:8]) and np.array_equal(ids[:8], again[8:])
+    assert ids.min() >= 0 and ids.max() < 7 and len(np.unique(ids)) > 3
+    assert not np.array_equal(ids, network_assignment("cell", np.array([5, 0, 17]), where, 7, seed=4))
+    with pytest.raises(ValueError, match="placement must be one of"):
+        network_assignment("random", np.array([5]), where[:8], 7)
+
+
+def test_position_placement_depends_on_the_point_and_the_seed_only():
     rng = np.random.default_rng(0)
     points = rng.uniform(0.0, 75.0, (4000, 3))
-    ids = network_assignment(points, 7, seed=3)
+    cells = np.arange(500)  # unused by the "position" rule
+
+    def place(p, seed=3):
+        return network_assignment("position", cells, p, 7, seed=seed)
+
+    ids = place(points)
     order = rng.permutation(len(points))  # another partition or numbering: the same networks
-    assert np.array_equal(network_assignment(points[order], 7, seed=3), ids[order])
+    assert np.array_equal(place(points[order]), ids[order])
     # round-off of the coordinates (two meshes built along different extrusions) changes nothing
-    assert np.array_equal(network_assignment(points * (1 + 1e-15), 7, seed=3), ids)
+    assert np.array_equal(place(points * (1 + 1e-15)), ids)
     counts = np.bincount(ids, minlength=7)
     assert ids.min() >= 0 and ids.max() < 7 and counts.min() > 0.8 * len(points) / 7
-    assert np.mean(ids != network_assignment(points, 7, seed=4)) > 0.7  # a new draw for another seed
+    assert np.mean(ids != place(points, seed=4)) > 0.7  # a new draw for another seed
 
 
-def test_both_mesh_layouts_put_the_same_networks_in_their_common_refined_patch():
+def test_position_placement_puts_the_same_networks_in_both_layouts_refined_patch():
     from fenicsfiber.coupling.network_stress import FULL_DEGREE
 
     points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
@@ -164,7 +180,8 @@ def test_both_mesh_layouts_put_the_same_networks_in_their_common_refined_patch()
         where = fem.Expression(ufl.SpatialCoordinate(gel.mesh), points).eval(gel.mesh, cells).reshape(-1, 3)
         g = gel.geometry
         patch = (where[:, 0] < g.refined_length) & (where[:, 1] > g.thickness - g.refined_depth)
-        pairs = np.column_stack([np.round(where[patch], 6), network_assignment(where[patch], 50, seed=0)])
+        ids = network_assignment("position", gel.mesh.topology.original_cell_index[cells], where, 50, seed=0)
+        pairs = np.column_stack([np.round(where[patch], 6), ids[patch]])
         placed.append(np.concatenate(MPI.COMM_WORLD.allgather(pairs)))
     tensor, local = (p[np.lexsort(p.T[::-1])] for p in placed)
     assert len(tensor) == 40 * 9 * 8 and np.array_equal(tensor, local)

@@ -44,14 +44,29 @@ TIGHTEN_FACTOR = 1e-2
 #: any element size.
 PLACEMENT_RESOLUTION = 1e-6
 
+#: The rules for which library network sits at a Gauss point (``network.placement``).
+PLACEMENTS = ("cell", "position")
 
-def network_assignment(points: np.ndarray, library_size: int, seed: int = 0) -> np.ndarray:
-    """Library index of the network at each Gauss point, from its position (``points``,
-    (n, 3) µm, rounded to PLACEMENT_RESOLUTION) and ``seed`` only: it depends neither on
-    the partition nor on how the mesh is numbered or laid out elsewhere (the tensor and
-    local layouts share their refined patch, and with it the networks there)."""
-    grid = np.round(np.asarray(points, float).reshape(-1, 3) / PLACEMENT_RESOLUTION).astype(np.int64)
-    key = np.full(len(grid), np.uint64(seed * 0x9E3779B97F4A7C15 % 2**64))
+
+def network_assignment(placement: str, original_cells: np.ndarray, points: np.ndarray, library_size: int,
+                       seed: int = 0) -> np.ndarray:
+    """Library index of the network at each Gauss point ((cell, point) order), a hash of
+    ``seed`` and either (``"cell"``, every run before the local mesh layout) the cell's
+    original (input) index and the point's index in it, or (``"position"``) the point's
+    position (``points``, (cells · points per cell, 3) µm, rounded to PLACEMENT_RESOLUTION).
+    Neither depends on the partition; "position" does not depend on the mesh elsewhere
+    either (the tensor and local layouts share their refined patch and, so, its networks;
+    under "cell" the other layout's numbering is another draw)."""
+    points = np.asarray(points, float).reshape(-1, 3)
+    key = np.full(len(points), np.uint64(seed * 0x9E3779B97F4A7C15 % 2**64))
+    if placement == "cell":
+        per_cell = len(points) // max(len(original_cells), 1)
+        cell = np.repeat(np.asarray(original_cells, np.uint64), per_cell)
+        index = np.tile(np.arange(per_cell, dtype=np.uint64), len(original_cells))
+        return (_mix(key ^ (cell * np.uint64(per_cell) + index)) % np.uint64(library_size)).astype(np.int64)
+    if placement != "position":
+        raise ValueError(f"network placement must be one of {PLACEMENTS}, got {placement!r}")
+    grid = np.round(points / PLACEMENT_RESOLUTION).astype(np.int64)
     for axis in range(3):
         key = _mix(key ^ grid[:, axis].astype(np.uint64))
     return (key % np.uint64(library_size)).astype(np.int64)
@@ -71,7 +86,8 @@ class NetworkStress:
 
     ``matrix`` is a NeoHookean (kPa) that the problem adds at the macro scale, or None."""
 
-    def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0):
+    def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0,
+                 placement: str = "cell"):
         from fenicsfiber.networks.model import NetworkModel
 
         self.domain = domain
@@ -80,7 +96,7 @@ class NetworkStress:
         self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
         original = np.asarray(domain.topology.original_cell_index)[self.cells]
         where = fem.Expression(ufl.SpatialCoordinate(domain), self.points).eval(domain, self.cells)
-        ids = network_assignment(where.reshape(-1, 3), len(library.networks), seed)
+        ids = network_assignment(placement, original, where, len(library.networks), seed)
         # the partition-independent key of each point (checkpoints)
         self.point_keys = (np.asarray(original, np.int64)[:, None] * npts + np.arange(npts)).ravel()
         self.model = NetworkModel(library, fibers, ids, options)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from fenicsfiber.errors import SceneError
 from fenicsfiber.provenance import PACKAGE, source_digest
-from fenicsfiber.validation import require_int
+from fenicsfiber.validation import require_choice, require_int
 
 FIBER_MODELS = {"growth", "delaunay"}
 
@@ -28,6 +28,7 @@ class NetworkSpec:
     count: int = 50
     seed: int = 2016
     placement_seed: int = 0
+    placement: str = "cell"  # or "position" (coupling/network_stress.py network_assignment)
     solver: dict = dataclasses.field(default_factory=dict)
     generator: dict = dataclasses.field(default_factory=dict)
 
@@ -35,6 +36,7 @@ class NetworkSpec:
         require_int("network.count", self.count)
         require_int("network.seed", self.seed, minimum=0)
         require_int("network.placement_seed", self.placement_seed, minimum=0)
+        require_choice("network.placement", self.placement, ("cell", "position"))
         if not isinstance(self.solver, dict) or not isinstance(self.generator, dict):
             raise SceneError("network.solver and network.generator must be tables")
 
@@ -116,4 +118,4 @@ def network_material(scene, domain):
 
     library = cached_library(scene.model, scene.network, domain.comm)
     return NetworkStress(domain, library, scene.fibers, scene.material, SolverOptions(**scene.network.solver),
-                         seed=scene.network.placement_seed)
+                         seed=scene.network.placement_seed, placement=scene.network.placement)

@@ -35,10 +35,9 @@ from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.scenes import load_scene
 from fenicsfiber.scenes.runner import saved_or_run
+from traction_metrics import METRICS, relative_difference
 
 REPO = Path(__file__).resolve().parents[1]
-METRICS = {"u_FA": "fa_displacement_mean_um", "s1_FA": "fa_principal_stress_nodal_mean_Pa",
-           "d_alpha": "delta_alpha_top_elements_to_fa_end", "depth": "depth_u_above_threshold_um"}
 
 
 def knobs(model: str) -> dict:
@@ -101,12 +100,6 @@ def run(model, thickness, name, overrides, work, quick, comm, preset="paper"):
     return record
 
 
-def error(value, reference):
-    if value is None or reference is None or reference == 0:
-        return None
-    return abs(value / reference - 1.0)
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", choices=["delaunay", "growth"], default="delaunay")
@@ -139,7 +132,7 @@ def main():
                    for label, o in values]
         reference = next(r for r in reversed(records) if "failed" not in r)  # the tightest that converged
         for r in records:
-            r.update({f"error_{k}": error(r[k], reference[k]) for k in METRICS})
+            r.update({f"error_{k}": relative_difference(r[k], reference[k]) for k in METRICS})
             r["reference"] = reference["case"]
         study["knobs"][knob] = records
         _write(study, out, comm)

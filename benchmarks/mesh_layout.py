@@ -27,12 +27,11 @@ from mpi4py import MPI
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.scenes import load_scene
 from fenicsfiber.scenes.runner import saved_or_run
+from traction_metrics import METRICS, relative_difference
 
 REPO = Path(__file__).resolve().parents[1]
 SCENES = {"continuum": "continuum_sweep.toml", "delaunay": "delaunay_traction.toml",
           "growth": "growth_traction.toml"}
-METRICS = {"u_FA": "fa_displacement_mean_um", "s1_FA": "fa_principal_stress_nodal_mean_Pa",
-           "d_alpha": "delta_alpha_top_elements_to_fa_end", "depth": "depth_u_above_threshold_um"}
 
 
 def run(model: str, thickness: float, layout: str, work: Path, comm) -> dict:
@@ -49,12 +48,6 @@ def run(model: str, thickness: float, layout: str, work: Path, comm) -> dict:
     return record
 
 
-def difference(value, reference):
-    if value is None or reference is None or reference == 0:
-        return None
-    return abs(value / reference - 1.0)
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", nargs="+", choices=list(SCENES), default=["continuum"])
@@ -66,7 +59,7 @@ def main():
     for model in args.models:
         for h in args.thickness:
             tensor, local = (run(model, h, layout, Path(args.work), comm) for layout in ("tensor", "local"))
-            local.update({f"difference_{k}": difference(local[k], tensor[k]) for k in METRICS})
+            local.update({f"difference_{k}": relative_difference(local[k], tensor[k]) for k in METRICS})
             local["cells_ratio"] = local["cells"] / tensor["cells"]
             local["wall_time_ratio"] = local["wall_time_s"] / tensor["wall_time_s"]
             rows += [tensor, local]

@@ -29,10 +29,9 @@ from pathlib import Path
 
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.scenes.schema import PRESET_FIELDS
+from traction_metrics import METRICS, relative_difference
 
 REPO = Path(__file__).resolve().parents[1]
-METRICS = {"u_FA": "fa_displacement_mean_um", "s1_FA": "fa_principal_stress_nodal_mean_Pa",
-           "d_alpha": "delta_alpha_top_elements_to_fa_end", "depth": "depth_u_above_threshold_um"}
 
 
 def finished_runs(folder: Path) -> dict[str, dict]:
@@ -58,12 +57,6 @@ def preset_free(metrics: dict) -> dict:
     return scene
 
 
-def error(value, reference):
-    if value is None or reference is None or reference == 0:
-        return None
-    return abs(value / reference - 1.0)
-
-
 def pair(paper: dict | None, default: dict | None) -> dict:
     either = paper or default
     row = {"scene": either["scene"], "model": either["model"],
@@ -74,7 +67,7 @@ def pair(paper: dict | None, default: dict | None) -> dict:
         for short, key in METRICS.items():
             row[f"{short}_{label}"] = None if run is None else run.get(key)
     for short in METRICS:
-        row[f"{short}_error"] = error(row[f"{short}_default"], row[f"{short}_paper"])
+        row[f"{short}_error"] = relative_difference(row[f"{short}_default"], row[f"{short}_paper"])
     return row
 
 

@@ -33,9 +33,7 @@ from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.tables import format_table
-from fenicsfiber.scenes import load_scene
-from fenicsfiber.scenes.runner import saved_or_run
-from traction_metrics import METRICS, relative_difference
+from traction_metrics import METRICS, relative_difference, saved_or_run_by_physics
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -78,12 +76,10 @@ def run(model, thickness, name, overrides, work, quick, comm, preset="paper"):
     scene_file = REPO / "demos" / f"{model}_traction.toml"
     base = {"preset": preset, "geometry.thickness": thickness, "output.xdmf": False, "output.pictures": False,
             "output.checkpoint_every": 0, "output.directory": str(work), **(QUICK if quick else {})}
-    # the run folder is named by the physics, so that the same run under two names (the
-    # library knob's 50, the seeds' default, the steps knob's 55) is run once
-    physics = load_scene(scene_file, {**base, **overrides, "name": "case"}).fingerprint
-    scene = load_scene(scene_file, {**base, **overrides, "name": f"{model}_{physics}"})
+    # the same run under two names (the library knob's 50, the seeds' default, the steps
+    # knob's 55) is run once
     try:
-        m = saved_or_run(scene, comm, reuse=True, progress=False)
+        m = saved_or_run_by_physics(scene_file, model, {**base, **overrides}, comm)
     except ConvergenceError as err:  # a setting that fails is a result too
         if comm.rank == 0:
             print(f"  {name:24s} failed: {str(err)[:160]}", flush=True)

@@ -25,9 +25,7 @@ from pathlib import Path
 from mpi4py import MPI
 
 from fenicsfiber.io.tables import format_table
-from fenicsfiber.scenes import load_scene
-from fenicsfiber.scenes.runner import saved_or_run
-from traction_metrics import METRICS, relative_difference
+from traction_metrics import METRICS, relative_difference, saved_or_run_by_physics
 
 REPO = Path(__file__).resolve().parents[1]
 SCENES = {"continuum": "continuum_sweep.toml", "delaunay": "delaunay_traction.toml",
@@ -39,9 +37,7 @@ def run(model: str, thickness: float, layout: str, work: Path, comm) -> dict:
                  "output.pictures": False, "output.checkpoint_every": 0, "output.directory": str(work)}
     if model != "continuum":  # the same networks in both layouts' common refined patch
         overrides["network.placement"] = "position"
-    path = REPO / "demos" / SCENES[model]
-    physics = load_scene(path, {**overrides, "name": "case"}).fingerprint
-    metrics = saved_or_run(load_scene(path, {**overrides, "name": f"{model}_{physics}"}), comm, progress=False)
+    metrics = saved_or_run_by_physics(REPO / "demos" / SCENES[model], model, overrides, comm)
     record = {"model": model, "thickness_um": thickness, "layout": layout, "cells": metrics["cells"],
               "wall_time_s": metrics["wall_time_s"], "network_iterations": metrics.get("network_iterations")}
     record.update({short: metrics.get(key) for short, key in METRICS.items()})

@@ -141,23 +141,22 @@ def test_solution_matches_ufl_twin_with_quadratic_convergence():
 
 
 def test_cell_placement_depends_on_the_cell_number_point_and_seed_only():
-    where = np.zeros((24, 3))  # unused by the "cell" rule
-    ids = network_assignment("cell", np.array([5, 0, 17]), where, 7, seed=3)
-    again = network_assignment("cell", np.array([17, 5]), where[:16], 7, seed=3)
+    ids = network_assignment("cell", np.array([5, 0, 17]), 8, 7, seed=3)
+    again = network_assignment("cell", np.array([17, 5]), 8, 7, seed=3)
     assert np.array_equal(ids[16:24], again[:8]) and np.array_equal(ids[:8], again[8:])
     assert ids.min() >= 0 and ids.max() < 7 and len(np.unique(ids)) > 3
-    assert not np.array_equal(ids, network_assignment("cell", np.array([5, 0, 17]), where, 7, seed=4))
+    assert not np.array_equal(ids, network_assignment("cell", np.array([5, 0, 17]), 8, 7, seed=4))
     with pytest.raises(ValueError, match="placement must be one of"):
-        network_assignment("random", np.array([5]), where[:8], 7)
+        network_assignment("random", np.array([5]), 8, 7)
 
 
 def test_position_placement_depends_on_the_point_and_the_seed_only():
     rng = np.random.default_rng(0)
     points = rng.uniform(0.0, 75.0, (4000, 3))
-    cells = np.arange(500)  # unused by the "position" rule
+    cells = np.arange(500)  # 8 points each; their numbers are not used by the "position" rule
 
     def place(p, seed=3):
-        return network_assignment("position", cells, p, 7, seed=seed)
+        return network_assignment("position", cells, 8, 7, seed=seed, positions=p)
 
     ids = place(points)
     order = rng.permutation(len(points))  # another partition or numbering: the same networks
@@ -180,7 +179,8 @@ def test_position_placement_puts_the_same_networks_in_both_layouts_refined_patch
         where = fem.Expression(ufl.SpatialCoordinate(gel.mesh), points).eval(gel.mesh, cells).reshape(-1, 3)
         g = gel.geometry
         patch = (where[:, 0] < g.refined_length) & (where[:, 1] > g.thickness - g.refined_depth)
-        ids = network_assignment("position", gel.mesh.topology.original_cell_index[cells], where, 50, seed=0)
+        ids = network_assignment("position", gel.mesh.topology.original_cell_index[cells], len(points), 50,
+                                 seed=0, positions=where)
         pairs = np.column_stack([np.round(where[patch], 6), ids[patch]])
         placed.append(np.concatenate(MPI.COMM_WORLD.allgather(pairs)))
     tensor, local = (p[np.lexsort(p.T[::-1])] for p in placed)

@@ -28,11 +28,7 @@ def top_cells(gel_mesh, marker=None) -> np.ndarray:
     """Owned cells with a face on the top surface (where ``marker`` holds, if given)."""
     domain = gel_mesh.mesh
     tdim = domain.topology.dim
-    g = gel_mesh.geometry
-    if marker is None:
-        def marker(X):
-            return np.isclose(X[1], g.thickness, atol=1e-6 * g.length)
-    facets = dmesh.locate_entities_boundary(domain, tdim - 1, marker)
+    facets = dmesh.locate_entities_boundary(domain, tdim - 1, marker or gel_mesh.top_marker())
     domain.topology.create_connectivity(tdim - 1, tdim)
     f2c = domain.topology.connectivity(tdim - 1, tdim)
     cells = np.unique(np.concatenate([f2c.links(f) for f in facets])) if len(facets) else np.empty(0, np.int32)
@@ -70,18 +66,17 @@ def traction_metrics(gel_mesh, u, nodal_stress=None, gauss_stress=None, total_fo
     if nodal_stress is not None:
         cols.append(max_principal(nodal_stress[:owned])[:, None])
     data = _gather(comm, np.hstack(cols))
-    columns, levels = _fa_columns(gel_mesh, u, data)
+    top = fa = None
+    if comm.rank == 0:
+        top, fa = gel_mesh.top_marker()(data[:, :3].T), gel_mesh.top_fa_marker()(data[:, :3].T)
+    columns, levels = _fa_columns(gel_mesh, u, None if fa is None else data[fa, :3], data)
     gauss_fa = None
     if gauss_stress is not None:
         gauss_fa = _gather(comm, max_principal(gauss_stress[fa_cells(gel_mesh)]).ravel())
 
     result = None
     if comm.rank == 0:
-        X, umag = data[:, :3], data[:, 3]
-        tol = 1e-6 * g.length
-        top = np.isclose(X[:, 1], g.thickness, atol=tol)
-        in_band = (X[:, 0] >= g.fa_start - tol) & (X[:, 0] <= g.fa_end + tol)
-        fa = top & in_band
+        umag = data[:, 3]
         u_fa = umag[fa]
         result = {
             "thickness_um": g.thickness,
@@ -106,20 +101,17 @@ def traction_metrics(gel_mesh, u, nodal_stress=None, gauss_stress=None, total_fo
     return comm.bcast(result, root=0)
 
 
-def _fa_columns(gel_mesh, u, data):
-    """|u| down the vertical lines through the FA's top nodes (rank 0: (columns, y levels);
-    elsewhere (None, None)), sampled at every y at which the mesh has a node: on the
-    tensor layout these are the nodes of each column, on the local one (no node columns
-    below the refined patch) points inside the cells.  Collective."""
-    g = gel_mesh.geometry
+def _fa_columns(gel_mesh, u, tops, data):
+    """|u| down the vertical lines through the FA's top nodes ``tops`` (rank 0: (columns,
+    y levels); elsewhere (None, None)), sampled at every y at which the mesh (gathered
+    node coordinates ``data[:, :3]``) has a node: on the tensor layout these are the nodes
+    of each column, on the local one (no node columns below the refined patch) points
+    inside the cells.  Collective; ``tops`` and ``data`` are read on rank 0 only."""
     points = None
     if gel_mesh.mesh.comm.rank == 0:
-        X = data[:, :3]
-        tol = 1e-6 * g.length
-        tops = X[np.isclose(X[:, 1], g.thickness, atol=tol) & (X[:, 0] >= g.fa_start - tol)
-                 & (X[:, 0] <= g.fa_end + tol)]
-        levels = np.unique(np.round(X[:, 1], 9))
-        points = np.array([[x, y, z] for x, _, z in tops for y in levels])
+        levels = np.unique(np.round(data[:, 1], 9))
+        points = np.column_stack([np.repeat(tops[:, 0], len(levels)), np.tile(levels, len(tops)),
+                                  np.repeat(tops[:, 2], len(levels))])
     points = gel_mesh.mesh.comm.bcast(points, root=0)
     values = displacement_magnitude_at(u, points)
     if values is None:
@@ -159,8 +151,7 @@ def top_surface_profile(gel_mesh, u):
     owned = V.dofmap.index_map.size_local
     X = V.tabulate_dof_coordinates()[:owned]
     umag = np.linalg.norm(u.x.array.reshape(-1, 3)[:owned], axis=1)
-    tol = 1e-6 * g.length
-    sel = np.isclose(X[:, 1], g.thickness, atol=tol) & np.isclose(X[:, 2], 0.0, atol=tol)
+    sel = gel_mesh.top_marker()(X.T) & np.isclose(X[:, 2], 0.0, atol=1e-6 * g.length)
     data = _gather(gel_mesh.mesh.comm, np.column_stack([X[sel, 0], umag[sel]]))
     if data is None:
         return None

@@ -27,6 +27,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
+from fenicsfiber.networks.placement import network_assignment
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 
 _log = logging.getLogger(__name__)
@@ -37,47 +38,6 @@ _log = logging.getLogger(__name__)
 #: scene (one eigenvalue below −1e-3 of the tangent's diagonal; once rejected, cut back, and
 #: rejected again at λ 0.1), in neither of 2 runs at 1e-6.
 TIGHTEN_FACTOR = 1e-2
-
-
-#: Gauss point coordinates are rounded to this (µm) before hashing: far above the round-off
-#: of two meshes' node coordinates built along different extrusions (~1e-14 µm), far below
-#: any element size.
-PLACEMENT_RESOLUTION = 1e-6
-
-#: The rules for which library network sits at a Gauss point (``network.placement``).
-PLACEMENTS = ("cell", "position")
-
-
-def network_assignment(placement: str, original_cells: np.ndarray, points: np.ndarray, library_size: int,
-                       seed: int = 0) -> np.ndarray:
-    """Library index of the network at each Gauss point ((cell, point) order), a hash of
-    ``seed`` and either (``"cell"``, every run before the local mesh layout) the cell's
-    original (input) index and the point's index in it, or (``"position"``) the point's
-    position (``points``, (cells · points per cell, 3) µm, rounded to PLACEMENT_RESOLUTION).
-    Neither depends on the partition; "position" does not depend on the mesh elsewhere
-    either (the tensor and local layouts share their refined patch and, so, its networks;
-    under "cell" the other layout's numbering is another draw)."""
-    points = np.asarray(points, float).reshape(-1, 3)
-    key = np.full(len(points), np.uint64(seed * 0x9E3779B97F4A7C15 % 2**64))
-    if placement == "cell":
-        per_cell = len(points) // max(len(original_cells), 1)
-        cell = np.repeat(np.asarray(original_cells, np.uint64), per_cell)
-        index = np.tile(np.arange(per_cell, dtype=np.uint64), len(original_cells))
-        return (_mix(key ^ (cell * np.uint64(per_cell) + index)) % np.uint64(library_size)).astype(np.int64)
-    if placement != "position":
-        raise ValueError(f"network placement must be one of {PLACEMENTS}, got {placement!r}")
-    grid = np.round(points / PLACEMENT_RESOLUTION).astype(np.int64)
-    for axis in range(3):
-        key = _mix(key ^ grid[:, axis].astype(np.uint64))
-    return (key % np.uint64(library_size)).astype(np.int64)
-
-
-def _mix(key: np.ndarray) -> np.ndarray:
-    """splitmix64's finaliser: a well-mixed, deterministic hash of uint64 keys."""
-    with np.errstate(over="ignore"):
-        key = (key ^ (key >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        key = (key ^ (key >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        return key ^ (key >> np.uint64(31))
 
 
 class NetworkStress:
@@ -95,8 +55,10 @@ class NetworkStress:
         npts = len(self.points)
         self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
         original = np.asarray(domain.topology.original_cell_index)[self.cells]
-        where = fem.Expression(ufl.SpatialCoordinate(domain), self.points).eval(domain, self.cells)
-        ids = network_assignment(placement, original, where, len(library.networks), seed)
+        where = None  # the Gauss points' positions, for the "position" rule only
+        if placement == "position":
+            where = fem.Expression(ufl.SpatialCoordinate(domain), self.points).eval(domain, self.cells)
+        ids = network_assignment(placement, original, npts, len(library.networks), seed, where)
         # the partition-independent key of each point (checkpoints)
         self.point_keys = (np.asarray(original, np.int64)[:, None] * npts + np.arange(npts)).ravel()
         self.model = NetworkModel(library, fibers, ids, options)

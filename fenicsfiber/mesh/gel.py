@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.mesh.local_refinement import add_section
+from fenicsfiber.mesh.local_refinement import add_section, extrusion_layers
 from fenicsfiber.validation import require_choice, require_positive
 
 LAYOUTS = ("tensor", "local")
@@ -51,7 +51,7 @@ class GelGeometry:
     growth_rate: float = 1.2
     # "tensor": node lines through the whole block (every run before the local layout);
     # "local": structured only in the refined region, unstructured quads graded outside
-    # (local_refinement.py: 3776 against 1583 cells at h = 200 µm)
+    # (local_refinement.py: 3776 against 1715 cells at h = 200 µm)
     layout: str = "tensor"
 
     def __post_init__(self):
@@ -129,17 +129,15 @@ def _add_gel_model(gmsh, geometry: GelGeometry) -> None:
     """Build the gel in the current Gmsh model (hexahedra only), with physical groups."""
     x, y = gel_node_coordinates(geometry)
     geo = gmsh.model.geo
-
-    def layers(nodes):
-        rel = (nodes[1:] - nodes[0]) / (nodes[-1] - nodes[0])
-        return [1] * len(rel), list(rel)
-
     if geometry.layout == "local":
-        surfaces = add_section(gmsh, geometry, x[x <= geometry.refined_length + 1e-9])
+        refined_y = geometry.thickness - min(geometry.refined_depth, geometry.thickness)
+        surfaces = add_section(gmsh, geometry, x[x <= geometry.refined_length + 1e-9], y[y >= refined_y - 1e-9])
     else:
         origin = geo.addPoint(0.0, 0.0, 0.0)
-        line = [e for e in geo.extrude([(0, origin)], geometry.length, 0, 0, *layers(x), recombine=True) if e[0] == 1]
-        surfaces = [e[1] for e in geo.extrude(line, 0, geometry.thickness, 0, *layers(y), recombine=True) if e[0] == 2]
+        line = [e for e in geo.extrude([(0, origin)], geometry.length, 0, 0, *extrusion_layers(x), recombine=True)
+                if e[0] == 1]
+        surfaces = [e[1] for e in geo.extrude(line, 0, geometry.thickness, 0, *extrusion_layers(y), recombine=True)
+                    if e[0] == 2]
     vol = [e for e in geo.extrude([(2, s) for s in surfaces], 0, 0, geometry.width, [1], recombine=True)
            if e[0] == 3]
     geo.synchronize()
@@ -188,17 +186,24 @@ class GelMesh:
     facet_tags: object
     geometry: GelGeometry
 
-    def top_fa_marker(self, tol: float | None = None):
-        """Marker of points on the top surface inside the FA band."""
+    def top_marker(self, tol: float | None = None):
+        """Marker of points (X: (3, n)) on the top surface."""
         g = self.geometry
         tol = 1e-6 * g.length if tol is None else tol
 
         def marker(X):
-            return (
-                np.isclose(X[1], g.thickness, atol=tol)
-                & (X[0] >= g.fa_start - tol)
-                & (X[0] <= g.fa_end + tol)
-            )
+            return np.isclose(X[1], g.thickness, atol=tol)
+
+        return marker
+
+    def top_fa_marker(self, tol: float | None = None):
+        """Marker of points (X: (3, n)) on the top surface inside the FA band."""
+        g = self.geometry
+        tol = 1e-6 * g.length if tol is None else tol
+        top = self.top_marker(tol)
+
+        def marker(X):
+            return top(X) & (X[0] >= g.fa_start - tol) & (X[0] <= g.fa_end + tol)
 
         return marker
 

@@ -35,62 +35,61 @@ DEPTH_GRADING = 0.5
 FRONTAL_QUAD, BLOSSOM_FULL_QUAD = 8, 3
 
 
-def patch_rows(geometry) -> np.ndarray:
-    """y node lines of the refined patch: the tensor layout's rows (uniform, at most
-    fine_size apart), one more of the same height below them where their count is odd, or,
-    where the gel is too thin for that (less than two rows left below), one more row in
-    the same depth."""
-    g = geometry
-    depth = min(g.refined_depth, g.thickness)
-    rows = int(np.ceil(depth / g.fine_size - 1e-9))
-    if rows % 2 and g.thickness - depth >= 2.0 * depth / rows:  # no sliver left below
-        depth += depth / rows
-        rows += 1
-    rows += rows % 2
-    return np.linspace(g.thickness - depth, g.thickness, rows + 1)
+def extrusion_layers(nodes: np.ndarray) -> tuple[list[int], list[float]]:
+    """Gmsh ``extrude`` layers (one element each) whose node lines are ``nodes``."""
+    rel = (nodes[1:] - nodes[0]) / (nodes[-1] - nodes[0])
+    return [1] * len(rel), list(rel)
 
 
-def target_size(geometry, x, y):
-    """Element size (µm) at (x, y) outside the patch: fine·rate next to it, growing by
-    (rate − 1) per µm of distance up to coarse_size."""
+def even_rows(rows: np.ndarray) -> np.ndarray:
+    """The tensor layout's rows of the refined region (uniform), one more of the same
+    height below them where their count is odd, or, where the gel is too thin for that
+    (less than two rows left below), one more row in the same depth."""
+    if (len(rows) - 1) % 2 == 0:
+        return rows
+    height = rows[1] - rows[0]
+    if rows[0] >= 2.0 * height:  # no sliver left below
+        return np.linspace(rows[0] - height, rows[-1], len(rows) + 1)
+    return np.linspace(rows[0], rows[-1], len(rows) + 1)
+
+
+def target_size(geometry, bottom_y: float, x, y):
+    """Element size (µm) at (x, y) outside the patch (bottom edge at ``bottom_y``):
+    fine·rate next to it, growing by (rate − 1) per µm of distance up to coarse_size."""
     g = geometry
     dx = np.maximum(np.asarray(x) - g.refined_length, 0.0)
-    dy = np.maximum(patch_rows(g)[0] - np.asarray(y), 0.0)
+    dy = np.maximum(bottom_y - np.asarray(y), 0.0)
     return np.minimum(g.coarse_size, g.fine_size * g.growth_rate
                       + (g.growth_rate - 1.0) * np.hypot(dx, DEPTH_GRADING * dy))
 
 
-def even_nodes(geometry, start, end) -> np.ndarray:
+def even_nodes(geometry, bottom_y: float, start, end) -> np.ndarray:
     """Relative positions (0 … 1) of the nodes on the segment start → end that follow
     ``target_size``: an even number of segments, each of about one local size."""
     t = np.linspace(0.0, 1.0, 2001)
     points = np.outer(1.0 - t, start) + np.outer(t, end)
-    inverse = 1.0 / target_size(geometry, points[:, 0], points[:, 1])
+    inverse = 1.0 / target_size(geometry, bottom_y, points[:, 0], points[:, 1])
     length = float(np.hypot(end[0] - start[0], end[1] - start[1]))
     count = np.concatenate([[0.0], np.cumsum(0.5 * (inverse[1:] + inverse[:-1]) * np.diff(t) * length)])
     segments = max(2, 2 * int(round(count[-1] / 2.0)))
     return np.interp(np.linspace(0.0, count[-1], segments + 1), count, t)
 
 
-def add_section(gmsh, geometry, x_patch: np.ndarray) -> list[int]:
-    """The x–y section (z = 0) in the current Gmsh model: the structured patch with node
-    lines ``x_patch`` × ``patch_rows`` and the unstructured rest.  Returns the surface tags."""
+def add_section(gmsh, geometry, x_patch: np.ndarray, y_patch: np.ndarray) -> list[int]:
+    """The x–y section (z = 0) in the current Gmsh model: the structured patch with the
+    tensor layout's node lines ``x_patch`` × ``y_patch`` of the refined region (made even,
+    module docstring) and the unstructured rest.  Returns the surface tags."""
     g = geometry
     geo = gmsh.model.geo
     L, h, rl = g.length, g.thickness, g.refined_length
-    rows = patch_rows(g)
+    rows = even_rows(y_patch)
     bottom_y = rows[0]
-
-    def layers(rel):
-        return [1] * (len(rel) - 1), list(rel[1:])
-
     if bottom_y > 0.0 and (len(x_patch) - 1) % 2:  # its bottom edge borders the outer region too
         x_patch = np.insert(x_patch, -1, 0.5 * (x_patch[-2] + x_patch[-1]))  # split its last column
     corner = geo.addPoint(0.0, bottom_y, 0.0)
-    base = geo.extrude([(0, corner)], rl, 0.0, 0.0, *layers(x_patch / rl), recombine=True)
+    base = geo.extrude([(0, corner)], rl, 0.0, 0.0, *extrusion_layers(x_patch), recombine=True)
     base_end, patch_bottom = base[0][1], base[1][1]
-    sheet = geo.extrude([(1, patch_bottom)], 0.0, h - bottom_y, 0.0, *layers((rows - bottom_y) / (h - bottom_y)),
-                        recombine=True)
+    sheet = geo.extrude([(1, patch_bottom)], 0.0, h - bottom_y, 0.0, *extrusion_layers(rows), recombine=True)
     patch, patch_right = sheet[1][1], sheet[2][1]  # lateral lines: from the line's end point first
 
     # the outer region's boundary, counter-clockwise, from a patch corner back to one: new
@@ -105,7 +104,8 @@ def add_section(gmsh, geometry, x_patch: np.ndarray) -> list[int]:
         path, start, closing = [(rl, 0.0), (L, 0.0), (L, h), (rl, h)], base_end, [-patch_right]
     curves, point = [], start
     for a, b in zip(path[:-1], path[1:]):
-        made = geo.extrude([(0, point)], b[0] - a[0], b[1] - a[1], 0.0, *layers(even_nodes(g, a, b)))
+        nodes = even_nodes(g, bottom_y, a, b)
+        made = geo.extrude([(0, point)], b[0] - a[0], b[1] - a[1], 0.0, *extrusion_layers(nodes))
         point = made[0][1]
         curves.append(made[1][1])
     geo.removeAllDuplicates()  # the last new point is the patch corner it ends on

@@ -28,7 +28,7 @@ class NetworkSpec:
     count: int = 50
     seed: int = 2016
     placement_seed: int = 0
-    placement: str = "cell"  # or "position" (coupling/network_stress.py network_assignment)
+    placement: str = "cell"  # or "position" (networks/placement.py)
     solver: dict = dataclasses.field(default_factory=dict)
     generator: dict = dataclasses.field(default_factory=dict)
 
@@ -36,7 +36,9 @@ class NetworkSpec:
         require_int("network.count", self.count)
         require_int("network.seed", self.seed, minimum=0)
         require_int("network.placement_seed", self.placement_seed, minimum=0)
-        require_choice("network.placement", self.placement, ("cell", "position"))
+        from fenicsfiber.networks.placement import PLACEMENTS
+
+        require_choice("network.placement", self.placement, PLACEMENTS)
         if not isinstance(self.solver, dict) or not isinstance(self.generator, dict):
             raise SceneError("network.solver and network.generator must be tables")
 

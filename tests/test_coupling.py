@@ -210,10 +210,12 @@ def fa_displacement(comm, library, options=None, steps=2, force=1.0, fibers=FIBE
     return comm.allreduce(u.sum(), op=MPI.SUM) / comm.allreduce(len(u), op=MPI.SUM), problem
 
 
-def test_network_traction_same_on_one_and_two_ranks():
+@pytest.mark.parametrize("start", ["committed", "first_iterate"])
+def test_network_traction_same_on_one_and_two_ranks(start):
     library = delaunay_library()
-    here, _ = fa_displacement(MPI.COMM_WORLD, library)
-    serial, _ = fa_displacement(MPI.COMM_SELF, library)
+    options = SolverOptions(start=start)
+    here, _ = fa_displacement(MPI.COMM_WORLD, library, options)
+    serial, _ = fa_displacement(MPI.COMM_SELF, library, options)
     assert here > 0
     assert abs(here - serial) <= 1e-8 * serial
 
@@ -255,6 +257,35 @@ def test_network_residual_is_a_function_of_u_alone():
     assert material.update()
     assert material.evaluations == 3 and np.array_equal(material._P.x.array, first)
     assert material.update() and material.evaluations == 3  # unchanged u: not evaluated again
+
+
+def test_first_iterate_start_is_the_steps_first_moved_state_until_commit_or_rollback():
+    """SolverOptions.start = "first_iterate": the first update that moves the networks (not
+    u = 0, where F = I) becomes the start of the step's later ones, so P is again a function
+    of u from then on (bit for bit at a repeated u); rollback returns to the committed start
+    (the first answer at u₁ again), and so does commit, for the next step's first update."""
+    domain = box()
+    solver = dataclasses.replace(GROWTH_SOLVER, start="first_iterate")
+    material = NetworkStress(domain, growth_library(), GROWTH_FIBERS, MATRIX, solver)
+    problem = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None))
+    shapes = [lambda X, a=a: np.vstack([a * X[1], -0.3 * a * X[1], 0 * X[0]]) for a in (0.0, 0.05, 0.052, 0.06)]
+
+    def evaluate(shape):
+        problem.u.interpolate(shapes[shape])
+        assert material.update()
+        return material._P.x.array.copy(), MPI.COMM_WORLD.allreduce(int(material.last_report.iterations.sum()))
+
+    assert evaluate(0)[1] == 0 and not material._rebased  # F = I: nothing moved, not the start
+    first, cold = evaluate(1)
+    assert material._rebased
+    second, warm = evaluate(2)
+    assert warm < cold
+    assert np.array_equal(evaluate(3)[0], evaluate(3)[0]) and np.array_equal(evaluate(2)[0], second)
+    problem.rollback()
+    assert np.array_equal(evaluate(1)[0], first)  # from the committed state again
+    evaluate(2)
+    problem.commit()
+    assert not material._rebased
 
 
 def test_tightened_growth_networks_resolve_their_stress_further_then_relax():
@@ -307,17 +338,19 @@ def test_stability_tangent_swaps_in_the_positive_part_at_networks_left_at_a_sadd
     assert np.array_equal(dP, exact)
 
 
-@pytest.mark.parametrize("stress_rtol, snes_rtol, u_bound, stress_bound",
-                         [(1e-6, 1e-5, 1e-6, 1e-6), (1e-9, 1e-8, 1e-9, 1e-8)])
+@pytest.mark.parametrize("stress_rtol, snes_rtol, u_bound, stress_bound, start",
+                         [(1e-6, 1e-5, 1e-6, 1e-6, "committed"), (1e-9, 1e-8, 1e-9, 1e-8, "committed"),
+                          (1e-6, 1e-5, 1e-6, 1e-6, "first_iterate")])
 def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rtol, snes_rtol, u_bound,
-                                                                        stress_bound):
+                                                                        stress_bound, start):
     """Growth networks on 1 and 2 ranks.  With every network starting from the committed
     state the macro residual is a function of u; what still differs is where each solve
     stops: a round-off change of F (another partition's assembly order) can flip a
     floppy network's stopping test or line search, which moves its stress along the
     near-flat set of its equilibria.  Measured: at the growth demo's tolerances (1e-6 /
     1e-5) ū_FA 3.6e-8 and the gel's summed network stress 7.9e-8 apart (warm starts from
-    the last iterate gave 2.4e-6 in ū_FA); at 1e-9 / 1e-8
+    the last iterate gave 2.4e-6 in ū_FA; starting each step's later solves from its first
+    iterate's state, start = "first_iterate", 7.9e-9 and 5.3e-8); at 1e-9 / 1e-8
     ū_FA 2.7e-11 and the stress 3.6e-10 (σ1_FA 1.6e-10; twice the time) on one machine,
     1.8e-10 and 2.5e-9 on another (the same code and library: the round-off that the
     floppy networks amplify depends on the CPU), hence bounds of 1e-9 / 1e-8, still 50×
@@ -329,7 +362,7 @@ def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rt
     if MPI.COMM_WORLD.size == 1:
         pytest.skip("compares a 2-rank run with a serial one: run under mpirun -n 2")
     library = growth_library()
-    solver = dataclasses.replace(GROWTH_SOLVER, stress_rtol=stress_rtol)
+    solver = dataclasses.replace(GROWTH_SOLVER, stress_rtol=stress_rtol, start=start)
     options = dict(options=solver, steps=2, force=3.0, parameters={"petsc_options": {"snes_rtol": snes_rtol}})
     here, parallel = fa_displacement(MPI.COMM_WORLD, library, fibers=GROWTH_FIBERS, **options)
     serial, alone = fa_displacement(MPI.COMM_SELF, library, fibers=GROWTH_FIBERS, **options)

@@ -18,6 +18,8 @@ from fenicsfiber.networks.model import (
 
 B_OF = {"growth": 0.2, "delaunay": 3.0}
 TIGHT = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=400)
+# growth networks converged on their stress (their force creeps along near-mechanisms)
+FLOPPY = SolverOptions(stress_rtol=1e-9, max_iterations=400, predictor=False)
 
 
 def params(kind, **kw):
@@ -177,6 +179,37 @@ def test_commit_and_rollback(library):
     assert not np.array_equal(model.x, saved)
     model.rollback()
     assert np.array_equal(model.x, saved)
+
+
+def test_rebase_moves_the_start_until_commit_or_rollback(library):
+    """SolverOptions.start = "first_iterate": after ``rebase`` an evaluation starts from the
+    last one's state (the same equilibrium, reached in fewer steps, and the same answer at
+    every repeat); ``rollback`` starts from the committed state again (the first answer,
+    bit for bit), and after ``commit`` the start is the new committed state (what a fresh
+    model given the committed fields starts from)."""
+    kind, lib = library
+    options = FLOPPY if kind == "growth" else TIGHT
+    model = NetworkModel(lib, params(kind), [0, 1, 2], options)
+    ramp(model, shear(0.1), steps=5, tangent=False)
+    F1, F2, F3 = (np.tile(shear(g), (3, 1, 1)) for g in (0.14, 0.141, 0.16))
+    committed_F2 = model.evaluate(F2)
+    model.evaluate(F1)
+    model.rebase()
+    rebased_F2 = model.evaluate(F2)
+    assert rebased_F2[3].iterations.sum() < committed_F2[3].iterations.sum()
+    change = np.abs(rebased_F2[0] - committed_F2[0]).max() / np.abs(committed_F2[0]).max()
+    assert change <= 1e-8  # measured: growth 1.4e-9 (stress_rtol 1e-9), Delaunay 8.7e-14
+    model.evaluate(F3)
+    assert np.array_equal(model.evaluate(F2)[0], rebased_F2[0])  # still from F1's state
+    model.rollback()
+    assert np.array_equal(model.evaluate(F2)[0], committed_F2[0])
+    model.evaluate(F1)
+    model.rebase()
+    model.evaluate(F2)
+    model.commit()
+    fresh = NetworkModel(lib, params(kind), [0, 1, 2], options)
+    fresh.restore_fields(model.committed_fields())
+    assert np.array_equal(model.evaluate(F3)[0], fresh.evaluate(F3)[0])
 
 
 def test_committed_state_moves_to_a_fresh_model(library):

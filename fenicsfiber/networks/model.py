@@ -6,7 +6,8 @@ implements ``fenicsfiber.problem.protocols.MicroscaleModel``: every evaluation s
 from the committed state (interior node positions, dx/dF predictor, tether choice),
 never from the previous trial, so τ is a function of F and the committed state alone;
 ``commit()`` after a converged macro step takes the last evaluation's state,
-``rollback()`` after a cut-back forgets it.
+``rollback()`` after a cut-back forgets it; ``rebase()`` (SolverOptions.start =
+"first_iterate") starts the rest of a load step from its first iterate's state.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ class NetworkConvergenceError(RuntimeError):
                          + (" ..." if len(failures) > 8 else ""))
 
 
+#: SolverOptions.start values.
+STARTS = ("committed", "first_iterate")
+
+
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
     rtol: float = 1e-8  # × max |fiber force|
@@ -44,6 +49,11 @@ class SolverOptions:
     # that step's Newton solve: τ = τ_c + dτ/dF_c : (F − F_c) (0: off). The macro problem
     # then re-checks the converged state with every network solved (the exact pass)
     skip_tol: float = 0.0
+    # where a load step's network solves start: "committed" (the last converged step's
+    # state, at every Newton iterate) or "first_iterate" (the networks' equilibrium at the
+    # step's first iterate that moved them, NetworkModel.rebase; still a function of u
+    # for the rest of the step)
+    start: str = "committed"
 
     def __post_init__(self):
         if not (self.rtol > 0 and self.atol > 0):
@@ -57,6 +67,8 @@ class SolverOptions:
             raise ValueError(f"network solver skip_tol must be in [0, 0.1), got {self.skip_tol}")
         if not isinstance(self.predictor, bool):  # "no" would be truthy: the predictor on
             raise ValueError(f"network solver predictor must be true or false, got {self.predictor!r}")
+        if self.start not in STARTS:
+            raise ValueError(f"network solver start must be one of {sorted(STARTS)}, got {self.start!r}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"network solver max_iterations must be an integer >= 1, got {self.max_iterations}")
 
@@ -158,19 +170,36 @@ class NetworkModel:
         }
         for name, value in self._committed.items():
             setattr(self, name, value.copy())
+        # where evaluate starts: the committed state, or after ``rebase`` a trial state of
+        # this step (the tether choice stays the committed one: it switches only at commit)
+        self._start = {name: value.copy() for name, value in self._committed.items() if name != "prefer_tether"}
 
     @property
     def points(self) -> int:
         return len(self.network_of_point)
 
     def commit(self) -> None:
-        """The last evaluation's state becomes the committed one."""
+        """The last evaluation's state becomes the committed one (and the start)."""
         for name, value in self._committed.items():
             np.copyto(value, getattr(self, name))
+        self._reset_start()
 
     def rollback(self) -> None:
-        """Forget the trial state (the next evaluation starts from the committed one anyway)."""
+        """Forget the trial state and any ``rebase``: the next evaluation starts from the
+        committed state."""
+        self._reset_start()
         self._restore()
+
+    def rebase(self) -> None:
+        """Later evaluations start from the last one's state instead of the committed one,
+        until ``commit`` or ``rollback`` (SolverOptions.start = "first_iterate": once per load
+        step, so τ stays a function of F for the rest of the step)."""
+        for name, value in self._start.items():
+            np.copyto(value, getattr(self, name))
+
+    def _reset_start(self) -> None:
+        for name, value in self._start.items():
+            np.copyto(value, self._committed[name])
 
     def _sizes(self) -> dict[str, np.ndarray]:
         """Values per point of each committed field."""
@@ -194,11 +223,12 @@ class NetworkModel:
                                  "or placement)")
             committed = self._committed[name]
             committed.reshape(-1)[:] = np.asarray(flat, committed.dtype)
+        self._reset_start()
         self._restore()
 
     def _restore(self) -> None:
         for name, value in self._committed.items():
-            np.copyto(getattr(self, name), value)
+            np.copyto(getattr(self, name), self._start.get(name, value))
 
     def barely_moved(self, F) -> np.ndarray:
         """Points whose F is within ``SolverOptions.skip_tol`` (largest component) of the F of
@@ -218,7 +248,7 @@ class NetworkModel:
         from fenicsfiber.networks import batch
 
         F = validate_deformation(F, self.points)
-        self._restore()  # from the committed state, whatever was evaluated since
+        self._restore()  # from the start (committed) state, whatever was evaluated since
         n = self.points
         tau = np.zeros((n, 3, 3))
         dtau = np.zeros((n, 81)) if tangent else np.zeros((n, 0))

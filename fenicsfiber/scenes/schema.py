@@ -66,16 +66,24 @@ PRESETS = {
     # the FA's elements the tensor layout's) and grades unstructured quads outside it: 606 /
     # 788 / 903 / 1577 cells at h = 10 / 30 / 50 / 200 µm against 826 / 1239 / 1534 / 3776
     # (the networks' cost is per Gauss point), the continuum's ū_FA and σ1_FA within 4.8e-4
+    #
+    # network.solver.start: "first_iterate" starts a step's later network solves from the
+    # networks' equilibrium at its first iterate (NetworkModel.rebase), which a Newton
+    # correction moves them from, not a load increment: at h = 10 µm 0.65 (growth) and 0.66
+    # (Delaunay) of the network iterations of "committed", ū_FA and σ1_FA within 1.6e-5 and
+    # 1.0e-4 (Delaunay: equal to 6 digits)
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
                 "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3},
                 "network.solver.stress_rtol": {"growth": 1e-4},
-                "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local"}},
+                "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local"},
+                "network.solver.start": {"delaunay": "first_iterate", "growth": "first_iterate"}},
     # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
     # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},
               "solver.petsc_options.snes_rtol": {"growth": 1e-4},
               "network.solver.stress_rtol": {"growth": 1e-6},
-              "geometry.layout": {"continuum": "tensor", "delaunay": "tensor", "growth": "tensor"}},
+              "geometry.layout": {"continuum": "tensor", "delaunay": "tensor", "growth": "tensor"},
+              "network.solver.start": {"delaunay": "committed", "growth": "committed"}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
 #: scene under two presets may differ in (benchmarks/preset_comparison.py checks it).

@@ -3,7 +3,8 @@ statistical floor of the network draw.
 
 One knob at a time is moved from the paper's settings (``preset = "paper"``, or with
 ``--preset default`` from the default preset's, which makes growth affordable): load steps, FA
-element size, mesh layout, library size, network-solver tolerance and macro (SNES) tolerance.  The
+element size, mesh layout, library size, network-solver tolerance, macro (SNES) tolerance and
+where a step's network solves start.  The
 error of each metric — FA displacement ū_FA, FA σ1 (nodal), Δα over the top block and
 the |u| ≥ 0.9 µm depth — is taken against that knob's tightest value (the other knobs
 at the scene's settings), so each curve shows what that knob alone costs.  The floor:
@@ -61,6 +62,10 @@ def knobs(model: str) -> dict:
         # the skip-solve shortcut (network.solver.skip_tol; 0 = off, the reference): exact
         # to the Newton tolerance by construction (the exact pass), so this measures its cost
         "skip_tol": [(f"{t:g}", {"network.solver.skip_tol": t}) for t in (3e-2, 1e-2, 1e-3, 0.0)],
+        # where a step's network solves start (network.solver.start): its first iterate's
+        # equilibrium against the committed state (the reference: every earlier run's rule)
+        "start": [("first_iterate", {"network.solver.start": "first_iterate"}),
+                  ("committed", {"network.solver.start": "committed"})],
         # the knobs combined: the default preset's steps and macro tolerance against the paper's
         "preset": [("default", {"preset": "default"}), ("paper", {"preset": "paper"})],
     }

@@ -63,8 +63,8 @@ PRESETS = {
     # Delaunay (no noise) took the same 11 Newton iterations at 3e-3 and keeps 1e-4
     #
     # geometry.layout: "local" refines only the 24 × 5 µm region the paper names (structured,
-    # the FA's elements the tensor layout's) and grades unstructured quads outside it: 606 /
-    # 788 / 903 / 1577 cells at h = 10 / 30 / 50 / 200 µm against 826 / 1239 / 1534 / 3776
+    # the FA's elements the tensor layout's) and grades unstructured quads outside it: 695 /
+    # 933 / 1009 / 1715 cells at h = 10 / 30 / 50 / 200 µm against 826 / 1239 / 1534 / 3776
     # (the networks' cost is per Gauss point), the continuum's ū_FA and σ1_FA within 4.8e-4
     #
     # network.solver.start: "first_iterate" starts a step's later network solves from the

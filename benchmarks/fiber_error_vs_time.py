@@ -34,6 +34,7 @@ from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.tables import format_table
+from fenicsfiber.scenes.schema import PRESETS
 from traction_metrics import METRICS, relative_difference, saved_or_run_by_physics
 
 REPO = Path(__file__).resolve().parents[1]
@@ -109,13 +110,13 @@ def main():
     parser.add_argument("--values", nargs="+", default=None,
                         help="only these values (labels, e.g. --knobs steps --values 1 5 55); the last is the reference")
     parser.add_argument("--no-seeds", action="store_true", help="skip the statistical floor")
-    parser.add_argument("--preset", choices=["paper", "default"], default="paper",
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="paper",
                         help="the settings each knob is moved from")
     parser.add_argument("--quick", action="store_true", help="coarse smoke version (numbers not meaningful)")
     parser.add_argument("--work", default="/tmp/fenicsfiber-benchmark")
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
-    tag = (f"{args.model}_h{args.thickness:g}" + ("_default" if args.preset == "default" else "")
+    tag = (f"{args.model}_h{args.thickness:g}" + ("" if args.preset == "paper" else f"_{args.preset}")
            + ("_quick" if args.quick else ""))
     work = Path(args.work) / tag
     out = REPO / "benchmarks" / f"fiber_error_vs_time_{tag}.json"

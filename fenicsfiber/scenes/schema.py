@@ -41,7 +41,7 @@ MODELS = {"continuum", "growth", "delaunay"}
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
 #: "paper" (the paper's 55 equal load steps, the tight macro tolerance; ``--set
 #: preset=paper``) was measured for the continuum and Delaunay at the paper's thicknesses:
-#: at most 3e-4 in ū_FA and σ1_FA (README, "Error against run time").
+#: at most 3e-4 in ū_FA and σ1_FA (README, "Error against run time"; docs/error_vs_run_time.md).
 PRESETS = {
     # growth too: fewer steps are cheaper although each network solve is longer (measured on
     # the coarse growth gel, h = 5 µm, 864 networks: 1/2/5/11/55 steps 92/120/175/305/665 s,
@@ -59,7 +59,7 @@ PRESETS = {
     # scale at h = 10 µm, 6.5e-3 at 200 µm) far above 1e-4, where only the stall test ended
     # Newton (its step test is this number × ‖u‖); 3e-3 meets the tolerance sooner: at
     # h = 10 / 30 / 50 / 200 µm 0.69 / 0.61 / 0.81 / 0.78 of 1e-4's network iterations,
-    # ū_FA and σ1_FA within 2.1e-4 and 8.8e-4 of it (README, "Growth's macro tolerance").
+    # ū_FA and σ1_FA within 2.1e-4 and 8.8e-4 of it (docs/error_vs_run_time.md, "Growth's macro tolerance").
     # Delaunay (no noise) took the same 11 Newton iterations at 3e-3 and keeps 1e-4
     #
     # geometry.layout: "local" refines only the 24 × 5 µm region the paper names (structured,

@@ -275,9 +275,9 @@ def test_first_iterate_start_is_the_steps_first_moved_state_until_commit_or_roll
         assert material.update()
         return material._P.x.array.copy(), MPI.COMM_WORLD.allreduce(int(material.last_report.iterations.sum()))
 
-    assert evaluate(0)[1] == 0 and not material._rebased  # F = I: nothing moved, not the start
+    assert evaluate(0)[1] == 0 and not material.model.rebased  # F = I: nothing moved, not the start
     first, cold = evaluate(1)
-    assert material._rebased
+    assert material.model.rebased
     second, warm = evaluate(2)
     assert warm < cold
     assert np.array_equal(evaluate(3)[0], evaluate(3)[0]) and np.array_equal(evaluate(2)[0], second)
@@ -285,7 +285,7 @@ def test_first_iterate_start_is_the_steps_first_moved_state_until_commit_or_roll
     assert np.array_equal(evaluate(1)[0], first)  # from the committed state again
     evaluate(2)
     problem.commit()
-    assert not material._rebased
+    assert not material.model.rebased
 
 
 def test_tightened_growth_networks_resolve_their_stress_further_then_relax():

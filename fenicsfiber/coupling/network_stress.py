@@ -90,7 +90,6 @@ class NetworkStress:
         self._stuck = np.zeros(0, np.int64)  # slots of the networks left at a saddle, last update
         self._exact_stuck = None  # their exact tangent while the saddle test reads the other
         self._evaluated_ok = False
-        self._rebased = False  # this step's network solves start from its first moved iterate's state
         self._scene_options = None  # the scene's solver options while tightened (TighteningMaterial)
 
     # --- forms ---------------------------------------------------------------
@@ -136,7 +135,7 @@ class NetworkStress:
         # SolverOptions.start = "first_iterate": the step's first evaluation that moved some
         # network (in the first step u = 0 leaves F = I) becomes the start of the step's later
         # ones, which then move the networks by a Newton correction, not a load increment
-        moved = admissible and self.model.options.start == "first_iterate" and not self._rebased \
+        moved = admissible and self.model.options.start == "first_iterate" and not self.model.rebased \
             and bool(np.any(report.iterations > 0))
         iterations = int(report.iterations.sum()) if admissible else 0
         inadmissible, failed, linearised, moved, iterations = self.domain.comm.allreduce(
@@ -154,7 +153,6 @@ class NetworkStress:
             return False
         if moved:
             self.model.rebase()
-            self._rebased = True
         self._sigma = tau / np.linalg.det(F)[:, None, None]
         P, dP = first_piola(tau, dtau, F)
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
@@ -230,7 +228,6 @@ class NetworkStress:
 
     def commit(self) -> None:
         self.model.commit()
-        self._rebased = False
         self._linearise = None  # chosen again at the next solve's first update
         report = self.last_report
         self._regularised.append(0 if report is None else int(report.regularised.sum()))
@@ -279,7 +276,6 @@ class NetworkStress:
 
     def rollback(self) -> None:
         self.model.rollback()
-        self._rebased = False
         self._forget_evaluation()  # the trial state is gone
 
     def _network_iterations(self) -> int:
@@ -306,7 +302,6 @@ class NetworkStress:
 
     def restore_committed(self, fields, counters) -> None:
         self.model.restore_fields(fields)
-        self._rebased = False
         root = self.domain.comm.rank == 0  # the counters are sums over ranks: one rank holds them
         self._regularised = [int(c) if root else 0 for c in counters["regularised"]]
         # checkpoints written before this count existed have none: counted from the restart

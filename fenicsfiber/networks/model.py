@@ -173,6 +173,7 @@ class NetworkModel:
         # where evaluate starts: the committed state, or after ``rebase`` a trial state of
         # this step (the tether choice stays the committed one: it switches only at commit)
         self._start = {name: value.copy() for name, value in self._committed.items() if name != "prefer_tether"}
+        self.rebased = False  # whether evaluate starts from a ``rebase`` (not the committed state)
 
     @property
     def points(self) -> int:
@@ -196,10 +197,12 @@ class NetworkModel:
         step, so τ stays a function of F for the rest of the step)."""
         for name, value in self._start.items():
             np.copyto(value, getattr(self, name))
+        self.rebased = True
 
     def _reset_start(self) -> None:
         for name, value in self._start.items():
             np.copyto(value, self._committed[name])
+        self.rebased = False
 
     def _sizes(self) -> dict[str, np.ndarray]:
         """Values per point of each committed field."""

@@ -1,11 +1,14 @@
 """Sparse LDLᵀ of network Hessians against dense numpy: solves, what a solve returns
-along zero modes, negative curvature, and the multi-column solve against the single one."""
+along zero modes, negative curvature, the multi-column solve against the single one, and
+the kernel's shortcuts (a factorisation resumed where a definite attempt stopped, a
+backward sweep from the last nonzero) against the full computations, bit for bit."""
 
 import numpy as np
 import pytest
 
 from fenicsfiber.networks.library import generate
-from fenicsfiber.networks.sparse_ldl import factorise, solve, solve_columns, solve_upper
+from fenicsfiber.networks.sparse_ldl import (factorise, factorise_from, resume_indefinite, solve, solve_columns,
+                                             solve_upper, solve_upper_from)
 from fenicsfiber.networks.symbolic import analyse
 
 
@@ -135,3 +138,42 @@ def test_solve_columns_equals_column_by_column(pattern, shift):
         expected[:, c] = column
     solve_columns(pattern.colptr, pattern.rowidx, L, signs, B)
     assert np.abs(B - expected).max() <= 1e-11 * np.abs(expected).max()
+
+
+def test_indefinite_factorisation_resumed_where_the_definite_attempt_stopped_is_the_same(pattern):
+    """The kernel first tries a definite factorisation, which stops at the first negative
+    pivot; continuing it from that node must give the indefinite factor of A exactly as
+    one from the start would (the Newton path, and so the floppy networks' branch, must not
+    change)."""
+    rng = np.random.default_rng(7)
+    pattern_nodes = pattern.ndof // 3
+    for trial in range(20):
+        vals = matrix_on_pattern(pattern, rng, shift=4.0)
+        # one strongly negative diagonal in a late node: the attempt gets past many nodes
+        late = 3 * int(rng.integers(pattern_nodes // 2, pattern_nodes))
+        vals[pattern.colptr[late]] = -50.0
+        args = (pattern.colptr, pattern.rowidx, pattern.rowptr, pattern.rowcol, pattern.rowoff)
+        attempt, signs = vals.copy(), np.zeros(pattern.ndof)
+        work = np.zeros(3 * pattern.ndof)
+        stopped = factorise_from(*args, attempt, work, signs, 1e-11, False, 0)
+        assert 0 < stopped <= late and stopped % 3 == 0
+        resume_indefinite(*args, attempt, vals, work, signs, 1e-11, stopped)
+        assert not work.any()  # the scratch is left zero, as the next factorisation needs
+        ok, fresh, fresh_signs = factor(pattern, vals, True)
+        assert ok and np.array_equal(attempt, fresh) and np.array_equal(signs, fresh_signs)
+        assert np.any(fresh_signs < 0)
+
+
+def test_backward_sweep_from_the_last_nonzero_equals_the_full_sweep(pattern):
+    rng = np.random.default_rng(8)
+    vals = matrix_on_pattern(pattern, rng, shift=2.0)
+    ok, L, signs = factor(pattern, vals, True)
+    signs[4] = 0.0  # a dropped pivot
+    negative = np.flatnonzero(signs < 0)
+    assert ok and len(negative) > 3
+    for j in list(negative) + [0, 1, 2, pattern.ndof - 1]:
+        full, short = np.zeros(pattern.ndof), np.zeros(pattern.ndof)
+        full[j] = short[j] = 1.0
+        solve_upper(pattern.colptr, pattern.rowidx, L, signs, full)
+        solve_upper_from(pattern.colptr, pattern.rowidx, L, signs, short, j)
+        assert np.array_equal(full, short) and np.any(full != 0.0)

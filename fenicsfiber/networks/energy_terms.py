@@ -167,11 +167,14 @@ def energy_change(pos, step, X, node_dof, fibers, L, EfAf, B, F, kt):
     for f in range(fibers.shape[0]):
         p, q = fibers[f, 0], fibers[f, 1]
         dp, dq = node_dof[p], node_dof[q]
+        for i in range(3):
+            dd[i] = (step[dq + i] if dq >= 0 else 0.0) - (step[dp + i] if dp >= 0 else 0.0)
+        if dd[0] == 0.0 and dd[1] == 0.0 and dd[2] == 0.0:
+            continue  # its change is exactly 0; a curvature direction moves ~4 % of fibers
         l0sq = 0.0
         num = 0.0
         for i in range(3):
             d = pos[q, i] - pos[p, i]
-            dd[i] = (step[dq + i] if dq >= 0 else 0.0) - (step[dp + i] if dp >= 0 else 0.0)
             l0sq += d * d
             num += dd[i] * (2.0 * d + dd[i])
         l0 = math.sqrt(l0sq)

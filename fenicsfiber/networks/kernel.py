@@ -55,8 +55,9 @@ from fenicsfiber.networks.energy_terms import (
     strain_size,
     stress_change,
 )
-from fenicsfiber.networks.sparse_ldl import factorise as _factorise, solve as _solve
-from fenicsfiber.networks.sparse_ldl import solve_upper as _solve_upper
+from fenicsfiber.networks.sparse_ldl import factorise as _factorise, factorise_from as _factorise_from
+from fenicsfiber.networks.sparse_ldl import resume_indefinite as _resume_indefinite, solve as _solve
+from fenicsfiber.networks.sparse_ldl import solve_upper_from as _solve_upper_from
 
 
 #: Return codes of ``solve_network``; REGULARISED: converged only with the fallback tether.
@@ -126,13 +127,18 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             if it >= max_it:
                 break
             Lv[:] = A
-            exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
+            stopped_at = _factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol,
+                                         False, 0)
+            exact = stopped_at < 0
+            # an indefinite A is factorised on from the node where the attempt stopped (the
+            # same factor as from the start), and at most once per iteration
+            indefinite = False
             if not exact and it > 0 and (t <= STALLED_STEP or it % CURVATURE_EVERY == 0):
                 # indefinite and cut back, or indefinite for CURVATURE_EVERY steps: past a limit
                 # point (buckling) the modified-Hessian steps know nothing of the unstable
                 # direction and crawl downhill; step along the most negative curvature instead
-                Lv[:] = A
-                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+                _resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, Lv, A, work, signs, drop_tol, stopped_at)
+                indefinite = True
                 if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
                                             EfAf, B, step, x_try):
                     _take_step(F, X, node_dof, x_int, step, x_try, pos, trial)
@@ -140,14 +146,13 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                     t = 1.0
                     reusable = False
                     continue
-                Lv[:] = A
-                exact = _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, False)
             if not exact and res <= SADDLE_SWITCH * tmax:
                 # near an equilibrium that still has a few unstable (buckling) modes, the
                 # modified Hessian converges only linearly: try the exact, indefinite Newton
                 # step and take it when it halves the force residual
-                Lv[:] = A
-                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+                if not indefinite:
+                    _resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, Lv, A, work, signs, drop_tol,
+                                       stopped_at)
                 for i in range(ndof):
                     step[i] = -g[i]
                 _solve(colptr, rowidx, Lv, signs, step)
@@ -265,7 +270,7 @@ def _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, nod
         count += 1
         trial_step[:] = 0.0
         trial_step[j] = 1.0
-        _solve_upper(colptr, rowidx, Lv, signs, trial_step)
+        _solve_upper_from(colptr, rowidx, Lv, signs, trial_step, j)
         norm2 = 0.0
         for i in range(ndof):
             norm2 += trial_step[i] * trial_step[i]

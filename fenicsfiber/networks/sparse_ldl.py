@@ -19,7 +19,28 @@ from numba import njit
 def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite):
     """In place, A = L̃ S L̃ᵀ (lower CSC, diagonal first, left-looking), S = diag(signs) with
     ±1 pivots and 0 for dropped (zero, ≤ drop_tol·|A_jj|) ones.  Returns False at a
-    negative pivot unless ``allow_indefinite``.  ``work``: 3·ndof zeros, left zero.
+    negative pivot unless ``allow_indefinite``.  ``work``: 3·ndof zeros, left zero."""
+    return factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol,
+                          allow_indefinite, 0) < 0
+
+
+@njit(cache=True)
+def resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, vals, A, work, signs, drop_tol, node):
+    """After ``factorise_from`` stopped at a negative pivot in ``node`` (its first dof), the
+    indefinite factorisation of the same A, bit for bit as from the start: left-looking,
+    the columns before ``node`` are final and the later ones still hold A, so only the
+    node's own columns are restored from A."""
+    for t in range(colptr[node], colptr[node + 3]):
+        vals[t] = A[t]
+    factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, True, node)
+
+
+@njit(cache=True)
+def factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite,
+                   first):
+    """``factorise`` from node ``first`` (its first dof) on, the columns before it already
+    factorised: −1 when done, or the first dof of the node whose negative pivot stopped
+    it (not ``allow_indefinite``).
 
     Node by node: the pattern (``symbolic.analyse``) gives a node's three columns the same
     rows below its diagonal block, so each earlier node updates all three at once, nine
@@ -29,7 +50,7 @@ def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_to
     """
     ndof = len(colptr) - 1
     W = work.reshape((ndof, 3))  # W[r, c]: row r of the node's column c being formed
-    for J in range(0, ndof, 3):
+    for J in range(first, ndof, 3):
         rows0, rows1 = colptr[J], colptr[J + 1]  # column J holds every row of the block
         for c in range(3):
             for t in range(colptr[J + c], colptr[J + c + 1]):
@@ -65,7 +86,7 @@ def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_to
                     W[rowidx[t], 0] = 0.0
                     W[rowidx[t], 1] = 0.0
                     W[rowidx[t], 2] = 0.0
-                return False
+                return J
             if abs(d) <= scale:
                 signs[j] = 0.0
                 for t in range(start, stop):
@@ -80,7 +101,7 @@ def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_to
             W[rowidx[t], 0] = 0.0
             W[rowidx[t], 1] = 0.0
             W[rowidx[t], 2] = 0.0
-    return True
+    return -1
 
 
 @njit(cache=True)
@@ -109,8 +130,15 @@ def solve(colptr, rowidx, vals, signs, b):
 def solve_upper(colptr, rowidx, vals, signs, b):
     """b ← L̃⁻ᵀ b (dropped pivots giving zero components): with b = e_j for a negative
     pivot j, d = L̃⁻ᵀ e_j has dᵀ A d = −1, a direction of negative curvature."""
-    ndof = len(colptr) - 1
-    for J in range(ndof - 3, -1, -3):
+    solve_upper_from(colptr, rowidx, vals, signs, b, len(colptr) - 2)
+
+
+@njit(cache=True)
+def solve_upper_from(colptr, rowidx, vals, signs, b, last):
+    """``solve_upper`` for a b that is zero past dof ``last``: the components past it stay
+    exactly zero, so the backward sweep starts at last's node (for b = e_j, half the
+    sweep on average)."""
+    for J in range(last - last % 3, -1, -3):
         c0, c1, c2 = colptr[J], colptr[J + 1], colptr[J + 2]
         s0, s1, s2 = b[J], b[J + 1], b[J + 2]
         for i in range(colptr[J + 1] - c0 - 3):

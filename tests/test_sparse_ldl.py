@@ -8,7 +8,7 @@ import pytest
 
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.sparse_ldl import (factorise, factorise_from, resume_indefinite, solve, solve_columns,
-                                             solve_upper, solve_upper_from)
+                                             solve_upper, solve_upper_from, solve_upper_unit)
 from fenicsfiber.networks.symbolic import analyse
 
 
@@ -172,8 +172,17 @@ def test_backward_sweep_from_the_last_nonzero_equals_the_full_sweep(pattern):
     negative = np.flatnonzero(signs < 0)
     assert ok and len(negative) > 3
     for j in list(negative) + [0, 1, 2, pattern.ndof - 1]:
-        full, short = np.zeros(pattern.ndof), np.zeros(pattern.ndof)
-        full[j] = short[j] = 1.0
+        full, short, unit = np.zeros(pattern.ndof), np.zeros(pattern.ndof), np.zeros(pattern.ndof)
+        full[j] = short[j] = unit[j] = 1.0
         solve_upper(pattern.colptr, pattern.rowidx, L, signs, full)
         solve_upper_from(pattern.colptr, pattern.rowidx, L, signs, short, j)
-        assert np.array_equal(full, short) and np.any(full != 0.0)
+        solve_upper_unit(pattern.colptr, pattern.rowidx, L, signs, unit, j)
+        assert np.array_equal(full, short) and np.array_equal(full, unit) and np.any(full != 0.0)
+    # the subtree sweep also holds for b = e_j when later pivots are dropped or negative
+    rng2 = np.random.default_rng(9)
+    for j in rng2.integers(0, pattern.ndof, 20):
+        full, unit = np.zeros(pattern.ndof), np.zeros(pattern.ndof)
+        full[j] = unit[j] = 1.0
+        solve_upper(pattern.colptr, pattern.rowidx, L, signs, full)
+        solve_upper_unit(pattern.colptr, pattern.rowidx, L, signs, unit, int(j))
+        assert np.array_equal(full, unit)

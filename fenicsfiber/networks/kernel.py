@@ -57,7 +57,7 @@ from fenicsfiber.networks.energy_terms import (
 )
 from fenicsfiber.networks.sparse_ldl import factorise as _factorise, factorise_from as _factorise_from
 from fenicsfiber.networks.sparse_ldl import resume_indefinite as _resume_indefinite, solve as _solve
-from fenicsfiber.networks.sparse_ldl import solve_upper_from as _solve_upper_from
+from fenicsfiber.networks.sparse_ldl import solve_upper_unit as _solve_upper_unit
 
 
 #: Return codes of ``solve_network``; REGULARISED: converged only with the fallback tether.
@@ -270,7 +270,7 @@ def _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, nod
         count += 1
         trial_step[:] = 0.0
         trial_step[j] = 1.0
-        _solve_upper_from(colptr, rowidx, Lv, signs, trial_step, j)
+        _solve_upper_unit(colptr, rowidx, Lv, signs, trial_step, j)
         norm2 = 0.0
         for i in range(ndof):
             norm2 += trial_step[i] * trial_step[i]

@@ -12,6 +12,7 @@ The pattern (fill included) comes from ``symbolic.analyse``.
 
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -130,16 +131,36 @@ def solve(colptr, rowidx, vals, signs, b):
 def solve_upper(colptr, rowidx, vals, signs, b):
     """b ← L̃⁻ᵀ b (dropped pivots giving zero components): with b = e_j for a negative
     pivot j, d = L̃⁻ᵀ e_j has dᵀ A d = −1, a direction of negative curvature."""
-    solve_upper_from(colptr, rowidx, vals, signs, b, len(colptr) - 2)
+    solve_upper_from(colptr, rowidx, vals, signs, b, len(colptr) - 2, False)
 
 
 @njit(cache=True)
-def solve_upper_from(colptr, rowidx, vals, signs, b, last):
+def solve_upper_unit(colptr, rowidx, vals, signs, b, j):
+    """``solve_upper`` for b = e_j (b must hold it): L̃⁻ᵀ e_j is nonzero only on the
+    elimination subtree of j's node, 3.9 % of a growth network's dofs on average, so the
+    sweep starts at j's node and skips every node outside it.  A node is inside when its
+    parent, the first node below its diagonal block, is; the others' components stay
+    exactly zero, as the full sweep leaves them."""
+    solve_upper_from(colptr, rowidx, vals, signs, b, j, True)
+
+
+@njit(cache=True)
+def solve_upper_from(colptr, rowidx, vals, signs, b, last, unit=False):
     """``solve_upper`` for a b that is zero past dof ``last``: the components past it stay
-    exactly zero, so the backward sweep starts at last's node (for b = e_j, half the
-    sweep on average)."""
-    for J in range(last - last % 3, -1, -3):
+    exactly zero, so the backward sweep starts at last's node; with ``unit`` (b = e_last)
+    it also skips the nodes outside last's elimination subtree."""
+    top = last - last % 3
+    inside = np.zeros(top // 3 + 1, np.bool_) if unit else np.zeros(0, np.bool_)
+    for J in range(top, -1, -3):
         c0, c1, c2 = colptr[J], colptr[J + 1], colptr[J + 2]
+        if unit and J < top:
+            if c1 - c0 == 3:
+                continue  # a root of the elimination forest other than top's: outside
+            parent = rowidx[c0 + 3] // 3
+            if parent > top // 3 or not inside[parent]:
+                continue  # its parent is outside, so is it
+        if unit:
+            inside[J // 3] = True
         s0, s1, s2 = b[J], b[J + 1], b[J + 2]
         for i in range(colptr[J + 1] - c0 - 3):
             x = b[rowidx[c0 + 3 + i]]

@@ -137,8 +137,9 @@ def solve_upper(colptr, rowidx, vals, signs, b):
 @njit(cache=True)
 def solve_upper_unit(colptr, rowidx, vals, signs, b, j):
     """``solve_upper`` for b = e_j (b must hold it): L̃⁻ᵀ e_j is nonzero only on the
-    elimination subtree of j's node, 3.9 % of a growth network's dofs on average, so the
-    sweep starts at j's node and skips every node outside it.  A node is inside when its
+    elimination subtree of j's node (the curvature directions of a growth run are nonzero
+    at 3.9 % of the dofs on average), so the sweep starts at j's node and skips every
+    node outside that subtree.  A node is inside when its
     parent, the first node below its diagonal block, is; the others' components stay
     exactly zero, as the full sweep leaves them."""
     solve_upper_from(colptr, rowidx, vals, signs, b, j, True)

@@ -58,11 +58,11 @@ def _solve(n, colptr, rowidx, Lv, signs, g, step):
 
 
 @njit
-def _solve_upper(n, colptr, rowidx, Lv, signs, step):
+def _solve_upper_unit(n, colptr, rowidx, Lv, signs, step, j):
     for _ in range(n):
         step[:] = 0.0
-        step[0] = 1.0
-        sparse_ldl.solve_upper(colptr, rowidx, Lv, signs, step)
+        step[j] = 1.0
+        sparse_ldl.solve_upper_unit(colptr, rowidx, Lv, signs, step, j)
 
 
 @njit
@@ -140,8 +140,12 @@ def parts(kind: str, count: int, seed: int, repeats: int) -> list[dict]:
         row["factorisation_exact_us"] = _microseconds(_factorise, repeats, A, Lv, p.colptr, p.rowidx, p.rowptr,
                                                       p.rowcol, p.rowoff, work, signs)
         row["solve_us"] = _microseconds(_solve, repeats, p.colptr, p.rowidx, Lv, signs, trial, step)
-        row["negative_curvature_direction_us"] = _microseconds(_solve_upper, repeats, p.colptr, p.rowidx, Lv, signs,
-                                                               step)
+        # the kernel's direction L̃⁻ᵀ e_j at a negative pivot j (its cost is j's elimination
+        # subtree), at the middle dof where the exact Hessian has none
+        negative = np.flatnonzero(signs < 0)
+        j = int(negative[0]) if len(negative) else ndof // 2
+        row["negative_curvature_direction_us"] = _microseconds(_solve_upper_unit, repeats, p.colptr, p.rowidx, Lv,
+                                                               signs, step, j)
         row["line_search_trial_us"] = _microseconds(_line_search_trial, repeats, pos, trial, X, p.node_dof, fibers,
                                                     L, B, F[k])
         row["stress_change_test_us"] = _microseconds(_stress_change, repeats, pos, trial, p.node_dof, fibers, L, B)

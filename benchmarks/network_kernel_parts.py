@@ -44,10 +44,10 @@ def _assemble(n, pos, fibers, L, B, node_dof, fiber_map, g, A, A_mod):
 
 
 @njit
-def _factorise(n, A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, work, signs):
+def _factorise(n, A, Lv, colptr, rowidx, rowptr, rowcol, rowoff, signs):
     for _ in range(n):
         Lv[:] = A
-        sparse_ldl.factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, 1e-6, True)
+        sparse_ldl.factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, signs, 1e-6, True)
 
 
 @njit
@@ -128,7 +128,7 @@ def parts(kind: str, count: int, seed: int, repeats: int) -> list[dict]:
         pos = deformed_positions(model, k, F[k])
         ndof, nnz = p.ndof, len(p.rowidx)
         g, A, A_mod, Lv = np.empty(ndof), np.empty(nnz), np.empty(nnz), np.empty(nnz)
-        work, signs, step = np.zeros(3 * ndof), np.zeros(ndof), np.empty(ndof)
+        signs, step = np.zeros(ndof), np.empty(ndof)
         terms.assemble(pos, fibers, L, EFAF, B, p.node_dof, p.fiber_map, g, A, A_mod)
         trial = 1e-3 * np.random.default_rng(k).standard_normal(ndof)  # a short line-search step
         row = {"network": k, "interior_dofs": ndof, "fibers": len(fibers), "factor_entries": nnz,
@@ -136,9 +136,9 @@ def parts(kind: str, count: int, seed: int, repeats: int) -> list[dict]:
         row["assembly_us"] = _microseconds(_assemble, repeats, pos, fibers, L, B, p.node_dof, p.fiber_map, g, A,
                                            A_mod)
         row["factorisation_modified_us"] = _microseconds(_factorise, repeats, A_mod, Lv, p.colptr, p.rowidx,
-                                                         p.rowptr, p.rowcol, p.rowoff, work, signs)
+                                                         p.rowptr, p.rowcol, p.rowoff, signs)
         row["factorisation_exact_us"] = _microseconds(_factorise, repeats, A, Lv, p.colptr, p.rowidx, p.rowptr,
-                                                      p.rowcol, p.rowoff, work, signs)
+                                                      p.rowcol, p.rowoff, signs)
         row["solve_us"] = _microseconds(_solve, repeats, p.colptr, p.rowidx, Lv, signs, trial, step)
         # the kernel's direction L̃⁻ᵀ e_j at a negative pivot j (its cost is j's elimination
         # subtree), at the middle dof where the exact Hessian has none

@@ -12,9 +12,11 @@ from fenicsfiber.networks.sparse_ldl import (factorise, factorise_from, resume_i
 from fenicsfiber.networks.symbolic import analyse
 
 
-@pytest.fixture(scope="module")
-def pattern():
-    network = generate("delaunay", 1, 7)[0][0]
+@pytest.fixture(scope="module", params=["delaunay", "growth"])
+def pattern(request):
+    """A Delaunay factor (about 27 updated rows per node) and a growth one (about 9, most
+    of a node's column skipped by each earlier node's update)."""
+    network = generate(request.param, 1, 7)[0][0]
     return analyse(network)
 
 
@@ -38,8 +40,8 @@ def matrix_on_pattern(pattern, rng, shift):
 def factor(pattern, vals, allow_indefinite):
     L = vals.copy()
     signs = np.zeros(pattern.ndof)
-    ok = factorise(pattern.colptr, pattern.rowidx, pattern.rowptr, pattern.rowcol, pattern.rowoff, L,
-                   np.zeros(3 * pattern.ndof), signs, 1e-11, allow_indefinite)
+    ok = factorise(pattern.colptr, pattern.rowidx, pattern.rowptr, pattern.rowcol, pattern.rowoff, L, signs, 1e-11,
+                   allow_indefinite)
     return ok, L, signs
 
 
@@ -154,11 +156,9 @@ def test_indefinite_factorisation_resumed_where_the_definite_attempt_stopped_is_
         vals[pattern.colptr[late]] = -50.0
         args = (pattern.colptr, pattern.rowidx, pattern.rowptr, pattern.rowcol, pattern.rowoff)
         attempt, signs = vals.copy(), np.zeros(pattern.ndof)
-        work = np.zeros(3 * pattern.ndof)
-        stopped = factorise_from(*args, attempt, work, signs, 1e-11, False, 0)
+        stopped = factorise_from(*args, attempt, signs, 1e-11, False, 0)
         assert 0 < stopped <= late and stopped % 3 == 0
-        resume_indefinite(*args, attempt, vals, work, signs, 1e-11, stopped)
-        assert not work.any()  # the scratch is left zero, as the next factorisation needs
+        resume_indefinite(*args, attempt, vals, signs, 1e-11, stopped)
         ok, fresh, fresh_signs = factor(pattern, vals, True)
         assert ok and np.array_equal(attempt, fresh) and np.array_equal(signs, fresh_signs)
         assert np.any(fresh_signs < 0)

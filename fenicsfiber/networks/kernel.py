@@ -93,7 +93,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     A = np.empty(nnz)
     A_mod = np.empty(nnz)
     Lv = np.empty(nnz)
-    work = np.zeros(3 * ndof)  # factorisation scratch, kept zero
+    forces = np.empty(ndof)  # residual_max's scratch
     signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
@@ -127,8 +127,8 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             if it >= max_it:
                 break
             Lv[:] = A
-            stopped_at = _factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol,
-                                         False, 0)
+            stopped_at = _factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, Lv, signs, drop_tol, False,
+                                         0)
             exact = stopped_at < 0
             # an indefinite A is factorised on from the node where the attempt stopped (the
             # same factor as from the start), and at most once per iteration
@@ -137,7 +137,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 # indefinite and cut back, or indefinite for CURVATURE_EVERY steps: past a limit
                 # point (buckling) the modified-Hessian steps know nothing of the unstable
                 # direction and crawl downhill; step along the most negative curvature instead
-                _resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, Lv, A, work, signs, drop_tol, stopped_at)
+                _resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, Lv, A, signs, drop_tol, stopped_at)
                 indefinite = True
                 if _negative_curvature_step(pos, X, F, kt, g, A, colptr, rowidx, Lv, signs, node_dof, fibers, L,
                                             EfAf, B, step, x_try):
@@ -151,8 +151,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 # modified Hessian converges only linearly: try the exact, indefinite Newton
                 # step and take it when it halves the force residual
                 if not indefinite:
-                    _resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, Lv, A, work, signs, drop_tol,
-                                       stopped_at)
+                    _resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, Lv, A, signs, drop_tol, stopped_at)
                 for i in range(ndof):
                     step[i] = -g[i]
                 _solve(colptr, rowidx, Lv, signs, step)
@@ -163,8 +162,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 for i in range(ndof):
                     x_try[i] = x_int[i] + step[i]
                 positions(F, X, node_dof, x_try, trial)
-                r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, work[:ndof])
-                work[:ndof] = 0.0  # the factorisation expects its scratch zero
+                r_try = residual_max(trial, X, F, kt, fibers, L, EfAf, B, node_dof, forces)
                 if r_try <= 0.5 * res:  # False for NaN
                     x_int[:] = x_try
                     pos[:] = trial
@@ -173,7 +171,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                     continue
             if not exact:
                 Lv[:] = A_mod
-                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, drop_tol, True)
+                _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, signs, drop_tol, True)
             for i in range(ndof):
                 step[i] = -g[i]
             _solve(colptr, rowidx, Lv, signs, step)
@@ -217,7 +215,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
         # minimum lies along its negative curvature
         if not (reusable and drop_tol == EXACT_PIVOT):
             Lv[:] = A
-            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, work, signs, EXACT_PIVOT, True)
+            _factorise(colptr, rowidx, rowptr, rowcol, rowoff, Lv, signs, EXACT_PIVOT, True)
         saddle = False
         for j in range(ndof):
             if signs[j] < 0.0 and Lv[colptr[j]] ** 2 > SADDLE_PIVOT * abs(A[colptr[j]]):

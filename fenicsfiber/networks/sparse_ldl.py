@@ -17,45 +17,45 @@ from numba import njit
 
 
 @njit(cache=True)
-def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite):
+def factorise(colptr, rowidx, rowptr, rowcol, rowoff, vals, signs, drop_tol, allow_indefinite):
     """In place, A = L̃ S L̃ᵀ (lower CSC, diagonal first, left-looking), S = diag(signs) with
     ±1 pivots and 0 for dropped (zero, ≤ drop_tol·|A_jj|) ones.  Returns False at a
-    negative pivot unless ``allow_indefinite``.  ``work``: 3·ndof zeros, left zero."""
-    return factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol,
-                          allow_indefinite, 0) < 0
+    negative pivot unless ``allow_indefinite``."""
+    return factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, signs, drop_tol, allow_indefinite, 0) < 0
 
 
 @njit(cache=True)
-def resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, vals, A, work, signs, drop_tol, node):
+def resume_indefinite(colptr, rowidx, rowptr, rowcol, rowoff, vals, A, signs, drop_tol, node):
     """After ``factorise_from`` stopped at a negative pivot in ``node`` (its first dof), the
     indefinite factorisation of the same A, bit for bit as from the start: left-looking,
     the columns before ``node`` are final and the later ones still hold A, so only the
-    node's own columns are restored from A."""
+    node's own (partly updated) columns are restored from A."""
     for t in range(colptr[node], colptr[node + 3]):
         vals[t] = A[t]
-    factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, True, node)
+    factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, signs, drop_tol, True, node)
 
 
 @njit(cache=True)
-def factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, drop_tol, allow_indefinite,
-                   first):
+def factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, signs, drop_tol, allow_indefinite, first):
     """``factorise`` from node ``first`` (its first dof) on, the columns before it already
     factorised: −1 when done, or the first dof of the node whose negative pivot stopped
-    it (not ``allow_indefinite``).
+    it (not ``allow_indefinite``; that node's columns are then left partly updated).
 
     Node by node: the pattern (``symbolic.analyse``) gives a node's three columns the same
     rows below its diagonal block, so each earlier node updates all three at once, nine
     multiply-adds per index and three loads (the scalar column-by-column version, one
     index and one load per multiply-add, was 2.0× slower on Delaunay factors, 1.3× on
-    growth ones).
-    """
+    growth ones).  The updates go straight into the node's columns, each row found by
+    walking the node's sorted row list (an earlier node's rows below J are a subset of
+    J's: eliminating it made them a clique), not through a dense scatter column: growth
+    factors have about 9 updated rows per node, and scattering, gathering and zeroing the
+    whole column cost more than the updates (measured on 8 library networks per type under
+    shear: 1.41–1.48× faster on growth factors, 1.01–1.14× on Delaunay ones, every value
+    the same)."""
     ndof = len(colptr) - 1
-    W = work.reshape((ndof, 3))  # W[r, c]: row r of the node's column c being formed
     for J in range(first, ndof, 3):
-        rows0, rows1 = colptr[J], colptr[J + 1]  # column J holds every row of the block
-        for c in range(3):
-            for t in range(colptr[J + c], colptr[J + c + 1]):
-                W[rowidx[t], c] = vals[t]
+        p0, p1, p2 = colptr[J], colptr[J + 1], colptr[J + 2]
+        diagonal = (abs(vals[p0]), abs(vals[p1]), abs(vals[p2]))  # A's: the drop scale
         # earlier nodes K: row J's list holds their columns 3K, 3K+1, 3K+2 in a row
         for t in range(rowptr[J], rowptr[J + 1], 3):
             o0, o1, o2 = rowoff[t], rowoff[t + 1], rowoff[t + 2]
@@ -64,29 +64,42 @@ def factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, dr
             a00, a01, a02 = vals[o0] * s0, vals[o0 + 1] * s0, vals[o0 + 2] * s0
             a10, a11, a12 = vals[o1] * s1, vals[o1 + 1] * s1, vals[o1 + 2] * s1
             a20, a21, a22 = vals[o2] * s2, vals[o2 + 1] * s2, vals[o2 + 2] * s2
-            for i in range(colptr[rowcol[t] + 1] - o0):
+            # rows J, J + 1, J + 2: the block's lower triangle
+            v0, v1, v2 = vals[o0], vals[o1], vals[o2]
+            vals[p0] -= v0 * a00 + v1 * a10 + v2 * a20
+            v0, v1, v2 = vals[o0 + 1], vals[o1 + 1], vals[o2 + 1]
+            vals[p0 + 1] -= v0 * a00 + v1 * a10 + v2 * a20
+            vals[p1] -= v0 * a01 + v1 * a11 + v2 * a21
+            v0, v1, v2 = vals[o0 + 2], vals[o1 + 2], vals[o2 + 2]
+            vals[p0 + 2] -= v0 * a00 + v1 * a10 + v2 * a20
+            vals[p1 + 1] -= v0 * a01 + v1 * a11 + v2 * a21
+            vals[p2] -= v0 * a02 + v1 * a12 + v2 * a22
+            # the rows below the block, at the same offset past it in all three columns
+            at = p0 + 3
+            for i in range(3, colptr[rowcol[t] + 1] - o0):
                 r = rowidx[o0 + i]
+                while rowidx[at] != r:
+                    at += 1
+                below = at - p0 - 3
                 v0, v1, v2 = vals[o0 + i], vals[o1 + i], vals[o2 + i]
-                W[r, 0] -= v0 * a00 + v1 * a10 + v2 * a20
-                W[r, 1] -= v0 * a01 + v1 * a11 + v2 * a21
-                W[r, 2] -= v0 * a02 + v1 * a12 + v2 * a22
+                vals[at] -= v0 * a00 + v1 * a10 + v2 * a20
+                vals[p1 + 2 + below] -= v0 * a01 + v1 * a11 + v2 * a21
+                vals[p2 + 1 + below] -= v0 * a02 + v1 * a12 + v2 * a22
         # the block's own three columns, one after the other
         for c in range(3):
             j = J + c
             start, stop = colptr[j], colptr[j + 1]
             for c0 in range(c):  # updates by the block's earlier columns
                 k = J + c0
-                ljk = vals[colptr[k] + c - c0] * signs[k]
+                first_k = colptr[k] + c - c0  # row j of column k; its later rows match column j's
+                ljk = vals[first_k] * signs[k]
                 if ljk != 0.0:
-                    for t in range(colptr[k] + c - c0, colptr[k + 1]):
-                        W[rowidx[t], c] -= vals[t] * ljk
-            d = W[j, c]
-            scale = drop_tol * abs(vals[start]) + 1e-300
+                    shift = start - first_k
+                    for t in range(first_k, colptr[k + 1]):
+                        vals[t + shift] -= vals[t] * ljk
+            d = vals[start]
+            scale = drop_tol * diagonal[c] + 1e-300
             if d < -scale and not allow_indefinite:
-                for t in range(rows0, rows1):
-                    W[rowidx[t], 0] = 0.0
-                    W[rowidx[t], 1] = 0.0
-                    W[rowidx[t], 2] = 0.0
                 return J
             if abs(d) <= scale:
                 signs[j] = 0.0
@@ -97,11 +110,7 @@ def factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, vals, work, signs, dr
                 root = math.sqrt(abs(d))
                 vals[start] = root
                 for t in range(start + 1, stop):
-                    vals[t] = W[rowidx[t], c] / (root * signs[j])
-        for t in range(rows0, rows1):
-            W[rowidx[t], 0] = 0.0
-            W[rowidx[t], 1] = 0.0
-            W[rowidx[t], 2] = 0.0
+                    vals[t] = vals[t] / (root * signs[j])
     return -1
 
 

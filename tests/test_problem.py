@@ -194,6 +194,31 @@ def test_tiny_forces_scale_linearly():
     assert max(ratios) - min(ratios) <= 1e-6 * ratios[0]
 
 
+def test_superlu_dist_repeats_bit_for_bit_and_agrees_with_mumps():
+    """The README's recipe for multi-rank runs that repeat bit for bit: MUMPS's parallel
+    factorisation does not (measured on 2 ranks: the continuum at h = 200 µm gave three
+    different nodal σ1_FA in three runs, the growth demo at h = 10 µm four network
+    iteration counts in four), SuperLU_DIST does (11 runs of the former, 2 of the latter,
+    identical).  Two solves of the same problem with it give the same u to the last bit,
+    and the same answer as MUMPS to the Newton tolerance."""
+    gel = coarse_gel()
+
+    def solve(petsc_options):
+        dirichlet, loads = gel_traction(gel, 6.0)
+        problem = HyperelasticProblem(gel.mesh, Yeoh(), dirichlet, loads, {"petsc_options": petsc_options})
+        solve_load_path(problem, steps=2)
+        u = problem.u.x.array.copy()
+        problem.destroy()
+        return u
+
+    superlu = {"pc_factor_mat_solver_type": "superlu_dist"}
+    first, second, mumps = solve(superlu), solve(superlu), solve({})
+    comm = gel.mesh.comm
+    assert comm.allreduce(bool(np.array_equal(first, second)), op=MPI.LAND)
+    scale = comm.allreduce(np.abs(mumps).max(), op=MPI.MAX)
+    assert comm.allreduce(np.abs(first - mumps).max(), op=MPI.MAX) <= 1e-8 * scale
+
+
 def test_large_force_is_path_independent():
     """10× the cell force on the coarse gel (ū 6.6 µm, 0.4 of 10 × the 6 nN answer: stiffening):
     1, 2 and 5 load steps reach the same state (hyperelastic: the answer may not depend on

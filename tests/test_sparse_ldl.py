@@ -14,8 +14,8 @@ from fenicsfiber.networks.symbolic import analyse
 
 @pytest.fixture(scope="module", params=["delaunay", "growth"])
 def pattern(request):
-    """A Delaunay factor (about 27 updated rows per node) and a growth one (about 9, most
-    of a node's column skipped by each earlier node's update)."""
+    """A Delaunay factor (about 80 rows updated by earlier nodes per node) and a growth one
+    (about 9, most of a node's column skipped by each earlier node's update)."""
     network = generate(request.param, 1, 7)[0][0]
     return analyse(network)
 

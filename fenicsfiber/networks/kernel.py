@@ -127,8 +127,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             if it >= max_it:
                 break
             Lv[:] = A
-            stopped_at = _factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, Lv, signs, drop_tol, False,
-                                         0)
+            stopped_at = _factorise_from(colptr, rowidx, rowptr, rowcol, rowoff, Lv, signs, drop_tol, False, 0)
             exact = stopped_at < 0
             # an indefinite A is factorised on from the node where the attempt stopped (the
             # same factor as from the start), and at most once per iteration

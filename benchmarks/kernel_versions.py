@@ -16,7 +16,9 @@ same steps for less work is seen to.
 
 The ramp: simple shear 0.03 per step with 1 % compression along z per step (buckling and
 saddles, as in the coupled runs), the ``[network.solver]`` options of each type's
-traction demo, committed after every step.  One thread (``NUMBA_NUM_THREADS=1``).
+traction demo, committed after every step.  One thread (``NUMBA_NUM_THREADS=1``).  The
+base must share this checkout's ``CompiledLibrary`` / ``NetworkModel`` / ``SolverOptions``
+interface (true since the committed-state contract) and its solver option names.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ The ramp: simple shear 0.03 per step with 1 % compression along z per step (buck
 saddles, as in the coupled runs), the ``[network.solver]`` options of each type's
 traction demo, committed after every step.  One thread (``NUMBA_NUM_THREADS=1``).  The
 base must share this checkout's ``CompiledLibrary`` / ``NetworkModel`` / ``SolverOptions``
-interface (true since the committed-state contract) and its solver option names.
+interface and know the solver options of the demos it reads (`network_kernel.demo_solver_options`).
 """
 
 from __future__ import annotations

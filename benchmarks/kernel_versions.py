@@ -3,13 +3,13 @@
 On these shared hosts the same run's time moves by up to 1.5× within minutes, more than
 most kernel changes are worth; two runs one after the other cannot resolve 10 %.  This
 script extracts ``fenicsfiber/`` at ``--base`` (``git archive``) as the package
-``fenicsfiber_base`` in a temporary folder, builds both kernels' libraries from the same
-networks, and times the same load ramp on each in turn, ``--repeats`` times: the ratio of the
-best times, and the median and quartiles of the per-repeat ratios (the host's slow
-phases last seconds, so single pairs still scatter: three runs of 8–10 repeats of the
-same pair of commits gave medians of 1.06, 1.13 and 1.14).  It also checks that the two gave the same
-network iterations and the same stresses (bit for bit), so a change meant to do the
-same steps for less work is seen to.
+``fenicsfiber_base`` (once per commit, under the temporary folder), builds both kernels'
+libraries from the same networks, and times the same load ramp on each in turn,
+``--repeats`` times: the ratio of the best times, and the median and quartiles of the
+per-repeat ratios (the host's slow phases last seconds, so single pairs still scatter:
+three runs of 8–10 repeats of the same pair of commits gave medians of 1.06, 1.13 and
+1.14).  It also checks that the two gave the same network iterations and the same
+stresses (bit for bit), so a change meant to do the same steps for less work is seen to.
 
     .venv/bin/python benchmarks/kernel_versions.py --base b8b6ec0 [--types growth delaunay]
         [--networks 24] [--steps 10] [--repeats 20]

@@ -63,9 +63,10 @@ def knobs(model: str) -> dict:
         # the skip-solve shortcut (network.solver.skip_tol; 0 = off, the reference): exact
         # to the Newton tolerance by construction (the exact pass), so this measures its cost
         "skip_tol": [(f"{t:g}", {"network.solver.skip_tol": t}) for t in (3e-2, 1e-2, 1e-3, 0.0)],
-        # where a step's network solves start (network.solver.start): its first iterate's
-        # equilibrium against the committed state (the reference: every earlier run's rule)
-        "start": [("first_iterate", {"network.solver.start": "first_iterate"}),
+        # where a step's network solves start (network.solver.start): its second or first
+        # iterate's equilibrium against the committed state (the reference: every earlier run's rule)
+        "start": [("second_iterate", {"network.solver.start": "second_iterate"}),
+                  ("first_iterate", {"network.solver.start": "first_iterate"}),
                   ("committed", {"network.solver.start": "committed"})],
         # the knobs combined: the default preset's steps and macro tolerance against the paper's
         "preset": [("default", {"preset": "default"}), ("paper", {"preset": "paper"})],

@@ -210,7 +210,7 @@ def fa_displacement(comm, library, options=None, steps=2, force=1.0, fibers=FIBE
     return comm.allreduce(u.sum(), op=MPI.SUM) / comm.allreduce(len(u), op=MPI.SUM), problem
 
 
-@pytest.mark.parametrize("start", ["committed", "first_iterate"])
+@pytest.mark.parametrize("start", ["committed", "first_iterate", "second_iterate"])
 def test_network_traction_same_on_one_and_two_ranks(start):
     library = delaunay_library()
     options = SolverOptions(start=start)
@@ -286,6 +286,45 @@ def test_first_iterate_start_is_the_steps_first_moved_state_until_commit_or_roll
     evaluate(2)
     problem.commit()
     assert not material.model.rebased
+
+
+def test_second_iterate_start_moves_the_start_once_more_then_stays():
+    """SolverOptions.start = "second_iterate": the step's second update that moves the
+    networks becomes the start of the rest, so an iterate next to it costs fewer network
+    iterations than from the first one's state ("first_iterate"); P is a function of u from
+    then on (bit for bit at a repeated u), and rollback and commit return to the committed
+    start (the first answer at u₁ again)."""
+    domain = box()
+    shapes = [lambda X, a=a: np.vstack([a * X[1], -0.3 * a * X[1], 0 * X[0]]) for a in (0.0, 0.05, 0.07, 0.0701)]
+    runs = {}
+    for start in ("first_iterate", "second_iterate"):
+        solver = dataclasses.replace(GROWTH_SOLVER, start=start)
+        material = NetworkStress(domain, growth_library(), GROWTH_FIBERS, MATRIX, solver)
+        problem = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None))
+
+        def evaluate(shape):
+            problem.u.interpolate(shapes[shape])
+            assert material.update()
+            return material._P.x.array.copy(), MPI.COMM_WORLD.allreduce(int(material.last_report.iterations.sum()))
+
+        assert evaluate(0)[1] == 0 and material.model.rebases == 0  # F = I: nothing moved
+        first = evaluate(1)[0]
+        second = evaluate(2)[0]
+        assert material.model.rebases == (1 if start == "first_iterate" else 2)
+        near = evaluate(3)
+        assert np.array_equal(evaluate(2)[0], evaluate(2)[0]) and np.array_equal(evaluate(3)[0], near[0])
+        assert material.model.rebases == (1 if start == "first_iterate" else 2)  # no third start
+        runs[start] = first, second, near
+        problem.rollback()
+        assert material.model.rebases == 0 and np.array_equal(evaluate(1)[0], first)
+        evaluate(2)
+        problem.commit()
+        assert material.model.rebases == 0
+    # the same first two answers (each from the state before it), then the nearer start
+    assert all(np.array_equal(a, b) for a, b in zip(runs["first_iterate"][:2], runs["second_iterate"][:2]))
+    assert 0 < runs["second_iterate"][2][1] < runs["first_iterate"][2][1]
+    change = np.abs(runs["second_iterate"][2][0] - runs["first_iterate"][2][0]).max()
+    assert change <= 1e-4 * np.abs(runs["first_iterate"][2][0]).max()  # within the stress tolerance's reach
 
 
 def test_tightened_growth_networks_resolve_their_stress_further_then_relax():

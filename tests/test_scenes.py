@@ -66,10 +66,10 @@ def test_preset_fills_in_only_what_the_scene_leaves_out(tmp_path):
     assert load_scene(REPO / "demos" / "growth_traction.toml",
                       {"network.solver.stress_rtol": 1e-7}).network.solver["stress_rtol"] == 1e-7
     assert load_scene(REPO / "demos" / "delaunay_traction.toml").network.solver["stress_rtol"] == 0.0
-    # where a step's network solves start: its first iterate's state by default, the committed
+    # where a step's network solves start: its second iterate's state by default, the committed
     # state (every earlier run's) under the paper preset
     for demo in ("growth_traction.toml", "delaunay_traction.toml"):
-        assert load_scene(REPO / "demos" / demo).network.solver["start"] == "first_iterate"
+        assert load_scene(REPO / "demos" / demo).network.solver["start"] == "second_iterate"
         assert load_scene(REPO / "demos" / demo, {"preset": "paper"}).network.solver["start"] == "committed"
     growth_shear = REPO / "demos" / "growth_shear.toml"
     assert load_scene(growth_shear).network.solver == load_scene(growth_shear, {"preset": "paper"}).network.solver

@@ -134,9 +134,10 @@ class NetworkStress:
         self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
         # SolverOptions.start = "first_iterate": the step's first evaluation that moved some
         # network (in the first step u = 0 leaves F = I) becomes the start of the step's later
-        # ones, which then move the networks by a Newton correction, not a load increment
-        moved = admissible and self.model.options.start == "first_iterate" and not self.model.rebased \
-            and bool(np.any(report.iterations > 0))
+        # ones, which then move the networks by a Newton correction, not a load increment;
+        # "second_iterate": the second such evaluation then becomes the start of the rest,
+        # which move them by the smaller corrections after the first
+        moved = admissible and self.model.rebases_left > 0 and bool(np.any(report.iterations > 0))
         iterations = int(report.iterations.sum()) if admissible else 0
         inadmissible, failed, linearised, moved, iterations = self.domain.comm.allreduce(
             np.array([int(not admissible), len(self.failures), linearised, int(moved), iterations]), op=MPI.SUM)

@@ -7,7 +7,8 @@ from the committed state (interior node positions, dx/dF predictor, tether choic
 never from the previous trial, so τ is a function of F and the committed state alone;
 ``commit()`` after a converged macro step takes the last evaluation's state,
 ``rollback()`` after a cut-back forgets it; ``rebase()`` (SolverOptions.start =
-"first_iterate") starts the rest of a load step from its first iterate's state.
+"first_iterate" or "second_iterate") starts the rest of a load step from its first (or
+second) iterate's state.
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ class NetworkConvergenceError(RuntimeError):
                          + (" ..." if len(failures) > 8 else ""))
 
 
-#: SolverOptions.start values.
-STARTS = ("committed", "first_iterate")
+#: SolverOptions.start values, and how many of a load step's evaluations that moved the
+#: networks become the start of its later ones (NetworkModel.rebase).
+STARTS = {"committed": 0, "first_iterate": 1, "second_iterate": 2}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,9 +52,10 @@ class SolverOptions:
     # then re-checks the converged state with every network solved (the exact pass)
     skip_tol: float = 0.0
     # where a load step's network solves start: "committed" (the last converged step's
-    # state, at every Newton iterate) or "first_iterate" (the networks' equilibrium at the
+    # state, at every Newton iterate), "first_iterate" (the networks' equilibrium at the
     # step's first iterate that moved them, NetworkModel.rebase; still a function of u
-    # for the rest of the step)
+    # for the rest of the step) or "second_iterate" (that one's for the step's second
+    # such iterate, then the second's for the rest: a function of u from the third on)
     start: str = "committed"
 
     def __post_init__(self):
@@ -173,7 +176,7 @@ class NetworkModel:
         # where evaluate starts: the committed state, or after ``rebase`` a trial state of
         # this step (the tether choice stays the committed one: it switches only at commit)
         self._start = {name: value.copy() for name, value in self._committed.items() if name != "prefer_tether"}
-        self.rebased = False  # whether evaluate starts from a ``rebase`` (not the committed state)
+        self.rebases = 0  # ``rebase`` calls since the last commit or rollback (0: evaluate starts from the committed state)
 
     @property
     def points(self) -> int:
@@ -191,18 +194,28 @@ class NetworkModel:
         self._reset_start()
         self._restore()
 
+    @property
+    def rebased(self) -> bool:
+        """Whether evaluate starts from a ``rebase`` (not the committed state)."""
+        return self.rebases > 0
+
+    @property
+    def rebases_left(self) -> int:
+        """How many more ``rebase`` calls SolverOptions.start allows in this load step."""
+        return max(STARTS[self.options.start] - self.rebases, 0)
+
     def rebase(self) -> None:
         """Later evaluations start from the last one's state instead of the committed one,
         until ``commit`` or ``rollback`` (SolverOptions.start = "first_iterate": once per load
-        step, so τ stays a function of F for the rest of the step)."""
+        step, "second_iterate": twice, so τ is a function of F for the rest of the step)."""
         for name, value in self._start.items():
             np.copyto(value, getattr(self, name))
-        self.rebased = True
+        self.rebases += 1
 
     def _reset_start(self) -> None:
         for name, value in self._start.items():
             np.copyto(value, self._committed[name])
-        self.rebased = False
+        self.rebases = 0
 
     def _sizes(self) -> dict[str, np.ndarray]:
         """Values per point of each committed field."""

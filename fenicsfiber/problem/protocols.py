@@ -21,12 +21,12 @@ depend on the iterate sequence, the load-step history within a step, or the rank
 2. ``commit()`` makes the state of the last ``evaluate`` the committed one; any
    switch of internal strategy (for networks: the fallback tether) happens here.
 3. ``rollback()`` forgets the trial state (the committed one is untouched).
-4. ``rebase()`` (``SolverOptions.start = "first_iterate"``; at most once per load step,
-   after the step's first evaluation that moved the state) makes later evaluations start
-   from that evaluation's state until ``commit()`` or ``rollback()``: the step's Newton
-   corrections then move the micro states by a correction, not by a load increment, and
-   the residual is again a function of u for the rest of the step.  A model with no
-   warm start implements it as a no-op.
+4. ``rebase()`` (``SolverOptions.start = "first_iterate"``: once per load step, after
+   the step's first evaluation that moved the state; ``"second_iterate"``: also after the
+   second) makes later evaluations start from that evaluation's state until ``commit()``
+   or ``rollback()``: the step's Newton corrections then move the micro states by a
+   correction, not by a load increment, and the residual is again a function of u for the
+   rest of the step.  A model with no warm start implements it as a no-op.
 
 A material whose committed state is more than u (networks: node positions, their
 sensitivities, the tether choice) implements ``RestartableMaterial`` too, so that a

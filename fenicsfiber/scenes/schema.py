@@ -71,12 +71,15 @@ PRESETS = {
     # networks' equilibrium at its first iterate (NetworkModel.rebase), which a Newton
     # correction moves them from, not a load increment: at h = 10 µm 0.65 (growth) and 0.66
     # (Delaunay) of the network iterations of "committed", ū_FA and σ1_FA within 1.6e-5 and
-    # 1.0e-4 (Delaunay: equal to 6 digits)
+    # 1.0e-4 (Delaunay: equal to 6 digits); "second_iterate" then starts the rest of the step
+    # from its second iterate's (a function of u from the third on): at h = 10 µm 0.86
+    # (growth) and 0.85 (Delaunay) of "first_iterate"'s network iterations, ū_FA and σ1_FA
+    # within 1.5e-5 and 1.7e-5 (Delaunay: 8e-12)
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
                 "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3},
                 "network.solver.stress_rtol": {"growth": 1e-4},
                 "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local"},
-                "network.solver.start": {"delaunay": "first_iterate", "growth": "first_iterate"}},
+                "network.solver.start": {"delaunay": "second_iterate", "growth": "second_iterate"}},
     # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
     # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},

@@ -379,7 +379,7 @@ def test_stability_tangent_swaps_in_the_positive_part_at_networks_left_at_a_sadd
 
 @pytest.mark.parametrize("stress_rtol, snes_rtol, u_bound, stress_bound, start",
                          [(1e-6, 1e-5, 1e-6, 1e-6, "committed"), (1e-9, 1e-8, 1e-9, 1e-8, "committed"),
-                          (1e-6, 1e-5, 1e-6, 1e-6, "first_iterate")])
+                          (1e-6, 1e-5, 1e-6, 1e-6, "first_iterate"), (1e-6, 1e-5, 1e-6, 1e-6, "second_iterate")])
 def test_growth_traction_on_one_and_two_ranks_agrees_to_the_tolerances(stress_rtol, snes_rtol, u_bound,
                                                                         stress_bound, start):
     """Growth networks on 1 and 2 ranks.  With every network starting from the committed

@@ -313,6 +313,8 @@ def test_bad_model_input():
         NetworkModel(lib, params("delaunay"), [1])
     with pytest.raises(ValueError, match="tolerances"):
         SolverOptions(rtol=0.0)
+    with pytest.raises(ValueError, match=r"start must be one of \['committed', 'first_iterate', 'second_iterate'\]"):
+        SolverOptions(start="last_iterate")
 
 
 def test_piola_tangent_of_network_stress(library):

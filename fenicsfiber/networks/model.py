@@ -54,8 +54,9 @@ class SolverOptions:
     # where a load step's network solves start: "committed" (the last converged step's
     # state, at every Newton iterate), "first_iterate" (the networks' equilibrium at the
     # step's first iterate that moved them, NetworkModel.rebase; still a function of u
-    # for the rest of the step) or "second_iterate" (that one's for the step's second
-    # such iterate, then the second's for the rest: a function of u from the third on)
+    # for the rest of the step) or "second_iterate" (the same for the step's second
+    # iterate, then the equilibrium at that one for the rest: a function of u from the
+    # third iterate on)
     start: str = "committed"
 
     def __post_init__(self):

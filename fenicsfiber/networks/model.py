@@ -58,6 +58,11 @@ class SolverOptions:
     # iterate, then the equilibrium at that one for the rest: a function of u from the
     # third iterate on)
     start: str = "committed"
+    # a load step's first solve of each network (from the committed state) starts along
+    # the network's own last step instead of the affine increment alone:
+    # x_c + a (x_c − x_prev) − a (F_c − F_prev) X, a = ⟨ΔF, ΔF_prev⟩ / |ΔF_prev|² in
+    # [0, SECANT_MAX]; a function of the committed states and F (needs predictor = false)
+    secant: bool = False
 
     def __post_init__(self):
         if not (self.rtol > 0 and self.atol > 0):
@@ -69,8 +74,11 @@ class SolverOptions:
             raise ValueError(f"network solver stress_rtol must be in [0, 1), got {self.stress_rtol}")
         if not (0.0 <= self.skip_tol < 0.1):
             raise ValueError(f"network solver skip_tol must be in [0, 0.1), got {self.skip_tol}")
-        if not isinstance(self.predictor, bool):  # "no" would be truthy: the predictor on
-            raise ValueError(f"network solver predictor must be true or false, got {self.predictor!r}")
+        for name in ("predictor", "secant"):  # "no" would be truthy: the option on
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"network solver {name} must be true or false, got {getattr(self, name)!r}")
+        if self.secant and self.predictor:
+            raise ValueError("network solver secant needs predictor = false (both move the start)")
         if self.start not in STARTS:
             raise ValueError(f"network solver start must be one of {sorted(STARTS)}, got {self.start!r}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
@@ -171,7 +179,13 @@ class NetworkModel:
             "tau_base": np.zeros((len(assignment), 3, 3)),
             "dtau_base": np.zeros((len(assignment), 81)),
             "has_base": np.zeros(len(assignment), np.bool_),
+            # SolverOptions.secant: the committed state one step before (x, F_last)
+            "x_prev": x.copy() if self.options.secant else np.zeros(0),
+            "F_prev": np.tile(np.eye(3), (len(assignment) if self.options.secant else 0, 1, 1)),
         }
+        if self.options.secant:  # reference interior positions and node -> point, per dof triple
+            self._x_reference = x.copy()
+            self._node_point = np.repeat(np.arange(len(assignment)), sizes // 3)
         for name, value in self._committed.items():
             setattr(self, name, value.copy())
         # where evaluate starts: the committed state, or after ``rebase`` a trial state of
@@ -185,6 +199,9 @@ class NetworkModel:
 
     def commit(self) -> None:
         """The last evaluation's state becomes the committed one (and the start)."""
+        if self.options.secant:
+            np.copyto(self.x_prev, self._committed["x"])
+            np.copyto(self.F_prev, self._committed["F_last"])
         for name, value in self._committed.items():
             np.copyto(value, getattr(self, name))
         self._reset_start()
@@ -224,7 +241,8 @@ class NetworkModel:
         ndof = np.diff(self.x_ptr)
         return {"x": ndof, "sens": 9 * ndof if self.options.predictor else 0 * ones,
                 "F_last": 9 * ones, "has_sens": ones, "prefer_tether": ones,
-                "tau_base": 9 * ones, "dtau_base": 81 * ones, "has_base": ones}
+                "tau_base": 9 * ones, "dtau_base": 81 * ones, "has_base": ones,
+                "x_prev": ndof if self.options.secant else 0 * ones, "F_prev": (9 if self.options.secant else 0) * ones}
 
     def committed_fields(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """The committed state per point: name -> (values per point, flat values)."""
@@ -277,6 +295,8 @@ class NetworkModel:
             tau[skip] = self.tau_base[skip] + np.einsum("pij,pj->pi", self.dtau_base[skip].reshape(-1, 9, 9),
                                                        dF).reshape(-1, 3, 3)
             dtau[skip] = self.dtau_base[skip]
+        if self.options.secant and not self.rebased:
+            self._secant_start(F, ~skip)
         report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, np.int64), skip)
         lib, opt = self.library, self.options
         batch.evaluate_batch(
@@ -298,6 +318,25 @@ class NetworkModel:
         J = np.linalg.det(F)
         sigma = tau / J[:, None, None]
         return tau, sigma, (dtau.reshape(n, 3, 3, 3, 3) if tangent else None), report
+
+
+    def _secant_start(self, F, solved) -> None:
+        """SolverOptions.secant: move the start of the solved points along their last step,
+        x += a (x_c − x_prev − (F_c − F_prev) X) with a = ⟨ΔF, ΔF_prev⟩ / |ΔF_prev|² clipped to
+        [0, SECANT_MAX]; the kernel then adds the affine rest (F − F_c) X."""
+        last = (self.F_last - self.F_prev).reshape(self.points, 9)
+        now = (F - self.F_last).reshape(self.points, 9)
+        size = np.sum(last * last, axis=1)
+        a = np.where(size > 0.0, np.sum(now * last, axis=1) / np.where(size > 0.0, size, 1.0), 0.0)
+        a = np.where(solved, np.clip(a, 0.0, SECANT_MAX), 0.0)
+        nodes = self._node_point
+        affine = np.einsum("nij,nj->ni", (self.F_last - self.F_prev)[nodes], self._x_reference.reshape(-1, 3))
+        step = (self.x - self.x_prev).reshape(-1, 3) - affine
+        self.x += (a[nodes, None] * step).reshape(-1)
+
+
+#: The largest multiple of a network's last step that SolverOptions.secant extrapolates.
+SECANT_MAX = 1.5
 
 
 def validate_deformation(F, points: int) -> np.ndarray:

@@ -4,7 +4,7 @@ statistical floor of the network draw.
 One knob at a time is moved from the paper's settings (``preset = "paper"``, or with
 ``--preset default`` from the default preset's, which makes growth affordable): load steps, FA
 element size, mesh layout, library size, network-solver tolerance, macro (SNES) tolerance and
-where a step's network solves start.  The
+where a step's network solves start (for growth also the secant start).  The
 error of each metric — FA displacement ū_FA, FA σ1 (nodal), Δα over the top block and
 the |u| ≥ 0.9 µm depth — is taken against that knob's tightest value (the other knobs
 at the scene's settings), so each curve shows what that knob alone costs.  The floor:
@@ -68,6 +68,10 @@ def knobs(model: str) -> dict:
         "start": [("second_iterate", {"network.solver.start": "second_iterate"}),
                   ("first_iterate", {"network.solver.start": "first_iterate"}),
                   ("committed", {"network.solver.start": "committed"})],
+        # a step's first network solves along each network's last step (network.solver.secant;
+        # growth only: it needs predictor = false) against the affine start
+        **({"secant": [("on", {"network.solver.secant": True}), ("off", {"network.solver.secant": False})]}
+           if model == "growth" else {}),
         # the knobs combined: the default preset's steps and macro tolerance against the paper's
         "preset": [("default", {"preset": "default"}), ("paper", {"preset": "paper"})],
     }

@@ -319,7 +319,6 @@ class NetworkModel:
         sigma = tau / J[:, None, None]
         return tau, sigma, (dtau.reshape(n, 3, 3, 3, 3) if tangent else None), report
 
-
     def _secant_start(self, F, solved) -> None:
         """SolverOptions.secant: move the start of the solved points along their last step,
         x += a (x_c − x_prev − (F_c − F_prev) X) with a = ⟨ΔF, ΔF_prev⟩ / |ΔF_prev|² clipped to

@@ -189,8 +189,10 @@ class NetworkModel:
         for name, value in self._committed.items():
             setattr(self, name, value.copy())
         # where evaluate starts: the committed state, or after ``rebase`` a trial state of
-        # this step (the tether choice stays the committed one: it switches only at commit)
-        self._start = {name: value.copy() for name, value in self._committed.items() if name != "prefer_tether"}
+        # this step (the tether choice stays the committed one: it switches only at commit;
+        # the state one step before, SolverOptions.secant, changes only at commit too)
+        self._start = {name: value.copy() for name, value in self._committed.items()
+                       if name not in ("prefer_tether", "x_prev", "F_prev")}
         self.rebases = 0  # ``rebase`` calls since the last commit or rollback (0: evaluate starts from the committed state)
 
     @property
@@ -323,13 +325,13 @@ class NetworkModel:
         """SolverOptions.secant: move the start of the solved points along their last step,
         x += a (x_c − x_prev − (F_c − F_prev) X) with a = ⟨ΔF, ΔF_prev⟩ / |ΔF_prev|² clipped to
         [0, SECANT_MAX]; the kernel then adds the affine rest (F − F_c) X."""
-        last = (self.F_last - self.F_prev).reshape(self.points, 9)
-        now = (F - self.F_last).reshape(self.points, 9)
-        size = np.sum(last * last, axis=1)
-        a = np.where(size > 0.0, np.sum(now * last, axis=1) / np.where(size > 0.0, size, 1.0), 0.0)
+        last = self.F_last - self.F_prev
+        flat, now = last.reshape(self.points, 9), (F - self.F_last).reshape(self.points, 9)
+        size = np.sum(flat * flat, axis=1)
+        a = np.divide(np.sum(now * flat, axis=1), size, out=np.zeros(self.points), where=size > 0.0)
         a = np.where(solved, np.clip(a, 0.0, SECANT_MAX), 0.0)
         nodes = self._node_point
-        affine = np.einsum("nij,nj->ni", (self.F_last - self.F_prev)[nodes], self._x_reference.reshape(-1, 3))
+        affine = np.einsum("nij,nj->ni", last[nodes], self._x_reference.reshape(-1, 3))
         step = (self.x - self.x_prev).reshape(-1, 3) - affine
         self.x += (a[nodes, None] * step).reshape(-1)
 

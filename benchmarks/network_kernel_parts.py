@@ -38,9 +38,9 @@ EFAF = 1.0
 
 
 @njit
-def _assemble(n, pos, fibers, L, B, node_dof, fiber_map, g, A, A_mod):
+def _assemble(n, pos, fibers, L, B, node_dof, fiber_map, g, A, A_mod, state):
     for _ in range(n):
-        terms.assemble(pos, fibers, L, EFAF, B, node_dof, fiber_map, g, A, A_mod)
+        terms.assemble(pos, fibers, L, EFAF, B, node_dof, fiber_map, g, A, A_mod, state)
 
 
 @njit
@@ -74,10 +74,10 @@ def _line_search_trial(n, pos, step, X, node_dof, fibers, L, B, F):
 
 
 @njit
-def _stress_change(n, pos, step, node_dof, fibers, L, B):
+def _stress_change(n, pos, step, node_dof, fibers, state):
     total = 0.0
     for _ in range(n):
-        total += terms.stress_change(pos, step, node_dof, fibers, L, EFAF, B)[0]
+        total += terms.stress_change(pos, step, node_dof, fibers, state)[0]
     return total
 
 
@@ -89,9 +89,9 @@ def _columns_solve(n, colptr, rowidx, Lv, signs, R, Z):
 
 
 @njit
-def _stress_and_tangent(n, pos, X, node_dof, fibers, L, B, colptr, rowidx, Lv, signs, tau, dtau, sens, tangent):
+def _stress_and_tangent(n, pos, X, node_dof, fibers, state, colptr, rowidx, Lv, signs, tau, dtau, sens, tangent):
     for _ in range(n):
-        stress_and_tangent(pos, X, node_dof, fibers, L, EFAF, B, 1.0, 0.0, colptr, rowidx, Lv, signs,
+        stress_and_tangent(pos, X, node_dof, fibers, state, 1.0, 0.0, colptr, rowidx, Lv, signs,
                            tau, dtau, sens, tangent, tangent)
 
 
@@ -129,12 +129,13 @@ def parts(kind: str, count: int, seed: int, repeats: int) -> list[dict]:
         ndof, nnz = p.ndof, len(p.rowidx)
         g, A, A_mod, Lv = np.empty(ndof), np.empty(nnz), np.empty(nnz), np.empty(nnz)
         signs, step = np.zeros(ndof), np.empty(ndof)
-        terms.assemble(pos, fibers, L, EFAF, B, p.node_dof, p.fiber_map, g, A, A_mod)
+        state = np.empty((len(fibers), terms.FIBER_STATE))
+        terms.assemble(pos, fibers, L, EFAF, B, p.node_dof, p.fiber_map, g, A, A_mod, state)
         trial = 1e-3 * np.random.default_rng(k).standard_normal(ndof)  # a short line-search step
         row = {"network": k, "interior_dofs": ndof, "fibers": len(fibers), "factor_entries": nnz,
                "node_block_updates": node_block_updates(p)}
         row["assembly_us"] = _microseconds(_assemble, repeats, pos, fibers, L, B, p.node_dof, p.fiber_map, g, A,
-                                           A_mod)
+                                           A_mod, state)
         row["factorisation_modified_us"] = _microseconds(_factorise, repeats, A_mod, Lv, p.colptr, p.rowidx,
                                                          p.rowptr, p.rowcol, p.rowoff, signs)
         row["factorisation_exact_us"] = _microseconds(_factorise, repeats, A, Lv, p.colptr, p.rowidx, p.rowptr,
@@ -148,11 +149,11 @@ def parts(kind: str, count: int, seed: int, repeats: int) -> list[dict]:
                                                                signs, step, j)
         row["line_search_trial_us"] = _microseconds(_line_search_trial, repeats, pos, trial, X, p.node_dof, fibers,
                                                     L, B, F[k])
-        row["stress_change_test_us"] = _microseconds(_stress_change, repeats, pos, trial, p.node_dof, fibers, L, B)
+        row["stress_change_test_us"] = _microseconds(_stress_change, repeats, pos, trial, p.node_dof, fibers, state)
         tau, dtau, sens = np.zeros((3, 3)), np.zeros(81), np.zeros((ndof, 9))
         row["stress_tangent_and_dxdF_us"] = _microseconds(_stress_and_tangent, repeats, pos, X, p.node_dof, fibers,
-                                                          L, B, p.colptr, p.rowidx, Lv, signs, tau, dtau, sens, True)
-        row["stress_alone_us"] = _microseconds(_stress_and_tangent, repeats, pos, X, p.node_dof, fibers, L, B,
+                                                          state, p.colptr, p.rowidx, Lv, signs, tau, dtau, sens, True)
+        row["stress_alone_us"] = _microseconds(_stress_and_tangent, repeats, pos, X, p.node_dof, fibers, state,
                                                p.colptr, p.rowidx, Lv, signs, tau, dtau, sens, False)
         R = np.random.default_rng(k).standard_normal((ndof, 9))
         row["nine_column_solve_us"] = _microseconds(_columns_solve, repeats, p.colptr, p.rowidx, Lv, signs, R,

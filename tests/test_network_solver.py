@@ -157,13 +157,13 @@ def test_limit_point_under_compression_is_passed_along_negative_curvature():
 
 def dense_hessian(network, pos, fibers):
     """The exact network Hessian at node positions ``pos``, dense, from the fiber law."""
-    from fenicsfiber.networks.energy_terms import assemble
+    from fenicsfiber.networks.energy_terms import FIBER_STATE, assemble
     from fenicsfiber.networks.symbolic import analyse
 
     pattern = analyse(network)
     g, A, A_mod = np.zeros(pattern.ndof), np.zeros(len(pattern.rowidx)), np.zeros(len(pattern.rowidx))
     assemble(pos, network.fibers.astype(np.int64), network.lengths, fibers.EfAf, fibers.B, pattern.node_dof,
-             pattern.fiber_map, g, A, A_mod)
+             pattern.fiber_map, g, A, A_mod, np.empty((len(network.fibers), FIBER_STATE)))
     H = np.zeros((pattern.ndof, pattern.ndof))
     for j in range(pattern.ndof):
         H[pattern.rowidx[pattern.colptr[j]:pattern.colptr[j + 1]], j] = A[pattern.colptr[j]:pattern.colptr[j + 1]]

@@ -16,18 +16,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fenicsfiber.networks.energy_terms import add_boundary_virial, fiber_state, fiber_stiffness
+from fenicsfiber.networks.energy_terms import add_boundary_virial, fiber_stiffness
 from fenicsfiber.networks.sparse_ldl import solve_columns
 
 
 @njit(cache=True)
-def stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
+def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowidx, Lv, signs,
                        tau, dtau, sens, want_tangent, want_sensitivity):
     """Write τ (into ``tau``, 3×3) at the equilibrium ``pos``; on request dτ/dF (``dtau``,
     81 entries, index 27 i + 9 j + 3 k + l for dτ_ij/dF_kl) and dx_int/dF (``sens``,
-    ndof × 9), from the LDLᵀ factor (colptr, rowidx, Lv, signs) of the interior Hessian."""
+    ndof × 9), from the LDLᵀ factor (colptr, rowidx, Lv, signs) of the interior Hessian
+    and the fiber states at ``pos`` (``energy_terms.assemble``'s ``state``)."""
     ndof = len(colptr) - 1
-    n = np.empty(3)
     tau[:, :] = 0.0
     M = np.zeros((3, 3))  # Σ_b X_b ⊗ f_b
     need_z = want_tangent or want_sensitivity
@@ -38,7 +38,7 @@ def stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr,
         dp, dq = node_dof[p], node_dof[q]
         if dp >= 0 and dq >= 0:
             continue
-        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        l, T, k, n = state[f, 0], state[f, 1], state[f, 2], state[f, 3:]
         add_boundary_virial(pos, node_dof, p, q, T, n, inv_a2, tau)
         add_boundary_virial(X, node_dof, p, q, T, n, 1.0, M)
         if need_z and (dp >= 0 or dq >= 0):
@@ -77,7 +77,7 @@ def stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr,
         p, q = fibers[f, 0], fibers[f, 1]
         if node_dof[p] >= 0 and node_dof[q] >= 0:
             continue
-        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        l, T, k, n = state[f, 0], state[f, 1], state[f, 2], state[f, 3:]
         fiber_stiffness(k, T, l, n, Kf)
         for a, o in ((p, q), (q, p)):
             if node_dof[a] >= 0:

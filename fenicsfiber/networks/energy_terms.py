@@ -48,18 +48,29 @@ def fiber_force(l, L, EfAf, B):
     return EfAf / B * math.expm1(0.5 * B * (lam * lam - 1.0))
 
 
+#: Columns of a fiber-state row (``assemble`` fills one per fiber): length l, tension T,
+#: axial stiffness k = dT/dl, unit direction n (three).  The stress-change test and the
+#: final stress and tangent read them at the state of the last assembly instead of
+#: recomputing each fiber's exponential.
+FIBER_STATE = 6
+
+
 @njit(cache=True)
-def assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
+def assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod, state):
     """Interior gradient g, exact Hessian values and the positive semidefinite
-    modification without the compressed fibers' (negative) geometric stiffness;
-    returns max |T| over fibers."""
+    modification without the compressed fibers' (negative) geometric stiffness, and each
+    fiber's state at pos (``state``, fibers × FIBER_STATE); returns max |T| over fibers."""
     g[:] = 0.0
     vals[:] = 0.0
     vals_mod[:] = 0.0
     n = np.empty(3)
+    block_values = np.empty(9)
+    block_values_mod = np.empty(9)
     tmax = 0.0
     for f in range(fibers.shape[0]):
         l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        state[f, 0], state[f, 1], state[f, 2] = l, T, k
+        state[f, 3], state[f, 4], state[f, 5] = n[0], n[1], n[2]
         tmax = max(tmax, abs(T))
         p, q = fibers[f, 0], fibers[f, 1]
         dp, dq = node_dof[p], node_dof[q]
@@ -72,16 +83,20 @@ def assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod):
             continue
         geo = T / l
         geo_mod = max(T, 0.0) / l
+        # the four blocks (pp, qq, pq, qp) are ± one 3×3 block: computed once
+        for r in range(3):
+            for c in range(3):
+                nn = n[r] * n[c]
+                eye = 1.0 if r == c else 0.0
+                block_values[3 * r + c] = (k - geo) * nn + geo * eye
+                block_values_mod[3 * r + c] = (k - geo_mod) * nn + geo_mod * eye
         for block in range(4):
             sign = 1.0 if block < 2 else -1.0
-            for r in range(3):
-                for c in range(3):
-                    at = fiber_map[f, 9 * block + 3 * r + c]
-                    if at >= 0:
-                        nn = n[r] * n[c]
-                        eye = 1.0 if r == c else 0.0
-                        vals[at] += sign * ((k - geo) * nn + geo * eye)
-                        vals_mod[at] += sign * ((k - geo_mod) * nn + geo_mod * eye)
+            for e in range(9):
+                at = fiber_map[f, 9 * block + e]
+                if at >= 0:
+                    vals[at] += sign * block_values[e]
+                    vals_mod[at] += sign * block_values_mod[e]
     return tmax
 
 
@@ -201,10 +216,10 @@ def add_boundary_virial(x, node_dof, p, q, T, n, scale, out):
 
 
 @njit(cache=True)
-def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
+def stress_change(pos, step, node_dof, fibers, state):
     """‖δ(Σ_b x_b ⊗ f_b)‖ predicted by the linearised interior step, and ‖Σ_b x_b ⊗ f_b‖
-    (Frobenius; τ is these times 1/a²): how much the stress would still move."""
-    n = np.empty(3)
+    (Frobenius; τ is these times 1/a²): how much the stress would still move.  ``state``:
+    the fiber states at pos (``assemble``'s)."""
     df = np.empty(3)
     Kf = np.empty((3, 3))
     change = np.zeros((3, 3))
@@ -214,7 +229,7 @@ def stress_change(pos, step, node_dof, fibers, L, EfAf, B):
         dp, dq = node_dof[p], node_dof[q]
         if dp >= 0 and dq >= 0:
             continue
-        l, T, k = fiber_state(pos, fibers, L, EfAf, B, f, n)
+        l, T, k, n = state[f, 0], state[f, 1], state[f, 2], state[f, 3:]
         add_boundary_virial(pos, node_dof, p, q, T, n, 1.0, total)
         if dp < 0 and dq < 0:
             continue

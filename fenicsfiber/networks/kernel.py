@@ -47,6 +47,7 @@ from numba import njit
 
 from fenicsfiber.networks.condensation import stress_and_tangent
 from fenicsfiber.networks.energy_terms import (
+    FIBER_STATE,
     add_tether,
     assemble,
     energy_change,
@@ -65,13 +66,13 @@ CONVERGED, NOT_CONVERGED, NON_FINITE, REGULARISED = 0, 1, 2, 3
 
 
 @njit(cache=True)
-def _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, floor):
+def _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, floor):
     """The stress is converged when the full exact Newton step would change it by less
     than stress_rtol: the residual left then lies along near-mechanisms, which carry no
     stress (and along which the equilibrium is not unique)."""
     if stress_rtol <= 0.0:
         return False
-    change, total = stress_change(pos, step, node_dof, fibers, L, EfAf, B)
+    change, total = stress_change(pos, step, node_dof, fibers, state)
     return change <= stress_rtol * total + floor
 
 
@@ -94,6 +95,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     A_mod = np.empty(nnz)
     Lv = np.empty(nnz)
     forces = np.empty(ndof)  # residual_max's scratch
+    state = np.empty((fibers.shape[0], FIBER_STATE))  # the fiber states at the last assembly
     signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
@@ -113,7 +115,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     escapes = 0
     while True:  # re-entered after a saddle escape
         while True:
-            tmax = assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod)
+            tmax = assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod, state)
             add_tether(pos, X, node_dof, F, kt, g, A, A_mod, colptr)
             res = 0.0
             for i in range(ndof):
@@ -154,7 +156,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 for i in range(ndof):
                     step[i] = -g[i]
                 _solve(colptr, rowidx, Lv, signs, step)
-                if _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
+                if _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, force_floor):
                     code = CONVERGED
                     reusable = True
                     break
@@ -177,7 +179,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             slope = 0.0
             for i in range(ndof):
                 slope += g[i] * step[i]
-            if exact and _stress_converged(pos, step, node_dof, fibers, L, EfAf, B, stress_rtol, force_floor):
+            if exact and _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, force_floor):
                 code = CONVERGED
                 reusable = True  # Lv is the exact factorisation at this very state
                 break
@@ -235,7 +237,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     # the converged state, or after a full exact Newton step of negligible length the
     # factorisation of that step (off by O(last step)).  The tangent keeps every soft
     # mode: only exact mechanisms are dropped
-    stress_and_tangent(pos, X, node_dof, fibers, L, EfAf, B, inv_a2, kt, colptr, rowidx, Lv, signs,
+    stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowidx, Lv, signs,
                        tau, dtau, sens, code == CONVERGED and want_tangent,
                        code == CONVERGED and want_sensitivity)
     return code, it, res, escapes

@@ -54,10 +54,10 @@ PRESETS = {
     # h = 200 µm its first step's noise-limited state was a saddle in 2 of 6 runs, which the
     # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
     # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value.
-    # Since the kernel reports the stress after the tested Newton step (kernel.solve_network;
-    # 10× closer to a tight solve at the median), 1e-3: at h = 10 / 30 / 50 / 200 µm 0.82 /
-    # 0.84 / 0.83 / 0.84 of 1e-4's network iterations, the same Newton iterations and
-    # evaluations, ū_FA and σ1_FA within 3.9e-5 and 4.5e-5, Δα within 0.3 % (both signs)
+    # 1e-3 (with the kernel's stress after the tested step) took 0.82-0.85 of the network
+    # iterations but saved only cheap ones (growth at 10-50 µm 338 against 374 s), and at
+    # 200 µm one of two runs had a step tightened (314 against 258 s): not kept
+    # (docs/error_vs_run_time.md, "The stress after the tested step")
     #
     # snes_rtol: growth's residual stalls on its networks' stress noise (1.4e-3 of the load
     # scale at h = 10 µm, 6.5e-3 at 200 µm) far above 1e-4, where only the stall test ended
@@ -81,7 +81,7 @@ PRESETS = {
     # within 1.5e-5 and 1.7e-5 (Delaunay: 8e-12)
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
                 "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3},
-                "network.solver.stress_rtol": {"growth": 1e-3},
+                "network.solver.stress_rtol": {"growth": 1e-4},
                 "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local"},
                 "network.solver.start": {"delaunay": "second_iterate", "growth": "second_iterate"}},
     # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's

@@ -76,9 +76,8 @@ def _line_search_trial(n, pos, step, X, node_dof, fibers, L, B, F):
 @njit
 def _stress_change(n, pos, step, node_dof, fibers, state):
     total = 0.0
-    change = np.empty((3, 3))
     for _ in range(n):
-        total += terms.stress_change(pos, step, node_dof, fibers, state, change)[0]
+        total += terms.stress_change(pos, step, node_dof, fibers, state)[0]
     return total
 
 

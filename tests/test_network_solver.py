@@ -62,45 +62,6 @@ def test_stress_criterion_saves_steps_and_keeps_the_stress(growth):
     assert steps["stress"] < steps["force"]
 
 
-def boundary_virial(model, point, F, B):
-    """τ = Σ_b x_b ⊗ f_b / a² over the boundary nodes b at the model's current positions,
-    from the fiber law in numpy (f_b = ±T n of each fiber touching b)."""
-    from fenicsfiber.networks.model import deformed_positions
-
-    lib, k = model.library, model.network_of_point[point]
-    pos = deformed_positions(model, point, F)
-    boundary = lib.node_dof[lib.node_ptr[k]:lib.node_ptr[k + 1]] < 0
-    f0, f1 = lib.fiber_ptr[k], lib.fiber_ptr[k + 1]
-    tau = np.zeros((3, 3))
-    for (p, q), L in zip(lib.fibers[f0:f1], lib.L[f0:f1]):
-        d = pos[q] - pos[p]
-        l = np.linalg.norm(d)
-        T = (np.exp(0.5 * B * ((l / L) ** 2 - 1)) - 1) / B  # EfAf = 1
-        tau += (boundary[q] * np.outer(pos[q], T * d / l)) - (boundary[p] * np.outer(pos[p], T * d / l))
-    return tau * model.inv_a2[k]
-
-
-def test_stress_at_a_stress_stop_is_the_one_after_the_tested_step(growth):
-    """Where the stress test stops a solve, the τ reported is that at the stopped positions
-    plus the change the tested full Newton step predicts: one more iteration's accuracy.
-    Against the equilibrium a tight re-solve from the stopped positions reaches, it is
-    closer than the stress at those positions (measured at stress_rtol 1e-3: 0.22 of
-    its error summed over the 4 networks, 0.04–0.53 network by network)."""
-    F = shear(0.1, 4)
-    model = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(stress_rtol=1e-3, max_iterations=2000))
-    tau = model.evaluate(F)[0]
-    at_stop = np.array([boundary_virial(model, p, F[p], 0.2) for p in range(4)])
-    tight = NetworkModel(growth, fibers(0.2), np.arange(4), TIGHT)
-    tight.x[:], tight.F_last[:] = model.x, model.F_last
-    tau_tight = tight.evaluate(F)[0]
-    scale = np.linalg.norm(tau_tight, axis=(1, 2))
-    reported = np.linalg.norm(tau - tau_tight, axis=(1, 2)) / scale
-    stopped = np.linalg.norm(at_stop - tau_tight, axis=(1, 2)) / scale
-    assert stopped.min() > 1e-5  # every network stopped short of that equilibrium
-    assert reported.sum() <= 0.5 * stopped.sum()
-    assert np.median(reported / stopped) <= 0.5
-
-
 def test_tether_tangent_matches_finite_differences(growth):
     model = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(tether=1e-2, rtol=1e-11, atol=1e-11,
                                                                            max_iterations=2000))

@@ -216,14 +216,13 @@ def add_boundary_virial(x, node_dof, p, q, T, n, scale, out):
 
 
 @njit(cache=True)
-def stress_change(pos, step, node_dof, fibers, state, change):
-    """The change of Σ_b x_b ⊗ f_b predicted by the linearised interior step (into
-    ``change``, 3×3; τ's is it times 1/a²), and the Frobenius norms of that change and of
-    Σ_b x_b ⊗ f_b: how much the stress would still move.  ``state``: the fiber states at
-    pos (``assemble``'s)."""
+def stress_change(pos, step, node_dof, fibers, state):
+    """‖δ(Σ_b x_b ⊗ f_b)‖ predicted by the linearised interior step, and ‖Σ_b x_b ⊗ f_b‖
+    (Frobenius; τ is these times 1/a²): how much the stress would still move.  ``state``:
+    the fiber states at pos (``assemble``'s)."""
     df = np.empty(3)
     Kf = np.empty((3, 3))
-    change[:, :] = 0.0
+    change = np.zeros((3, 3))
     total = np.zeros((3, 3))
     for f in range(fibers.shape[0]):
         p, q = fibers[f, 0], fibers[f, 1]
@@ -239,10 +238,9 @@ def stress_change(pos, step, node_dof, fibers, state, change):
         fiber_stiffness(k, T, l, n, Kf)
         for r in range(3):
             df[r] = Kf[r, 0] * step[da] + Kf[r, 1] * step[da + 1] + Kf[r, 2] * step[da + 2]
-        # b's share ±T n of the fiber force changes by −K_f δx_a at either end
         for i in range(3):
             for j in range(3):
-                change[i, j] -= pos[b, i] * df[j]
+                change[i, j] += pos[b, i] * df[j]
     return math.sqrt(np.sum(change * change)), math.sqrt(np.sum(total * total))
 
 

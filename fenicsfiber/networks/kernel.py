@@ -32,9 +32,7 @@ Convergence: max |interior force| ≤ max(atol·EfAf·max(|E|, 1e-6), 2.2e-14·E
 rtol·max |fiber force| (forces vanish with the strain E, so a fixed floor would accept
 nearly affine guesses near F = I; the second term is the residual's round-off), or, with stress_rtol > 0, a full exact Newton step that would move the
 network stress by less than stress_rtol: floppy growth networks creep along
-near-mechanisms for hundreds of steps after their stress has stopped moving.  The
-stress returned then is the one after that step, to first order (τ plus its predicted
-change; the node positions stay where the test was passed).
+near-mechanisms for hundreds of steps after their stress has stopped moving.
 The tangent comes from static condensation (condensation.py), reusing the last Newton factorisation
 when that was a full exact step of negligible length; the interior sensitivity dx/dF
 is also the predictor for the next F.  Tried and measured worse here:
@@ -68,15 +66,14 @@ CONVERGED, NOT_CONVERGED, NON_FINITE, REGULARISED = 0, 1, 2, 3
 
 
 @njit(cache=True)
-def _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, floor, change):
+def _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, floor):
     """The stress is converged when the full exact Newton step would change it by less
     than stress_rtol: the residual left then lies along near-mechanisms, which carry no
-    stress (and along which the equilibrium is not unique).  ``change``: that step's
-    predicted change of Σ_b x_b ⊗ f_b."""
+    stress (and along which the equilibrium is not unique)."""
     if stress_rtol <= 0.0:
         return False
-    size, total = stress_change(pos, step, node_dof, fibers, state, change)
-    return size <= stress_rtol * total + floor
+    change, total = stress_change(pos, step, node_dof, fibers, state)
+    return change <= stress_rtol * total + floor
 
 
 @njit(cache=True)
@@ -99,8 +96,6 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     Lv = np.empty(nnz)
     forces = np.empty(ndof)  # residual_max's scratch
     state = np.empty((fibers.shape[0], FIBER_STATE))  # the fiber states at the last assembly
-    change = np.zeros((3, 3))  # the stress test's predicted change of the boundary virial
-    by_stress = False  # converged by the stress test (its step's change is added to τ)
     signs = np.zeros(ndof)
     step = np.empty(ndof)
     x_try = np.empty(ndof)
@@ -121,7 +116,6 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     while True:  # re-entered after a saddle escape
         while True:
             tmax = assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, A, A_mod, state)
-            by_stress = False
             add_tether(pos, X, node_dof, F, kt, g, A, A_mod, colptr)
             res = 0.0
             for i in range(ndof):
@@ -162,10 +156,9 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
                 for i in range(ndof):
                     step[i] = -g[i]
                 _solve(colptr, rowidx, Lv, signs, step)
-                if _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, force_floor, change):
+                if _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, force_floor):
                     code = CONVERGED
                     reusable = True
-                    by_stress = True
                     break
                 for i in range(ndof):
                     x_try[i] = x_int[i] + step[i]
@@ -186,9 +179,8 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
             slope = 0.0
             for i in range(ndof):
                 slope += g[i] * step[i]
-            if exact and _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, force_floor, change):
+            if exact and _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, force_floor):
                 code = CONVERGED
-                by_stress = True
                 reusable = True  # Lv is the exact factorisation at this very state
                 break
             if not slope < 0.0:  # no descent left along this factorisation: steepest descent
@@ -248,15 +240,6 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowidx, Lv, signs,
                        tau, dtau, sens, code == CONVERGED and want_tangent,
                        code == CONVERGED and want_sensitivity)
-    if code == CONVERGED and by_stress:
-        # the stress after the Newton step the test computed, to first order: one more
-        # iteration's accuracy for free (measured on 32 growth networks, library seed 7,
-        # against solves to 1e-12: median error 1.7e-6 against 4.3e-5 at stress_rtol 1e-4
-        # from the reference state, 9.6e-6 against 6.2e-5 on a warm step), and a stress
-        # that moves less when the test passes one iteration earlier or later
-        for i in range(3):
-            for j in range(3):
-                tau[i, j] += inv_a2 * change[i, j]
     return code, it, res, escapes
 
 

@@ -54,7 +54,7 @@ PRESETS = {
     # h = 200 µm its first step's noise-limited state was a saddle in 2 of 6 runs, which the
     # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
     # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value.
-    # 1e-3 (with the kernel's stress after the tested step) took 0.82-0.85 of the network
+    # 1e-3 (with a kernel reporting the stress after the tested step) took 0.82-0.85 of the network
     # iterations but saved only cheap ones (growth at 10-50 µm 338 against 374 s), and at
     # 200 µm one of two runs had a step tightened (314 against 258 s): not kept
     # (docs/error_vs_run_time.md, "The stress after the tested step")

@@ -159,6 +159,9 @@ def test_growth_traction_demo_small(shared_tmp):
     assert metrics["delta_alpha_top_elements_to_fa_end"] > 0
     # one network evaluation per residual: each solve's first one plus one per Newton iteration
     assert metrics["network_evaluations"] >= metrics["newton_iterations"] + metrics["load_steps"]
+    # a step retried with the stress tolerance tightened says why its first try failed
+    assert (metrics["load_steps_tightened"] == 0) == (metrics["load_steps_tightened_because"] == "")
+    assert metrics["load_steps_tightened_because"].count("load factor") == metrics["load_steps_tightened"]
     assert (0 < metrics["time_network_kernel_s"] < metrics["time_stress_update_s"] < metrics["wall_time_s"])
     # slowest / mean rank: 1 on one rank, between 1 and the rank count on several
     size = MPI.COMM_WORLD.size

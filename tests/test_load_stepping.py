@@ -86,7 +86,9 @@ class TighteningFakeProblem(FakeProblem):
         if self.tight:
             self.u.x.array[:] = self.load_factor
             return True, 3, 0.0
-        return super().solve()
+        converged, iterations, residual = super().solve()
+        self.diagnosis = None if converged else f"stalled at {self.load_factor}"
+        return converged, iterations, residual
 
 
 def test_only_a_failure_on_the_microscale_accuracy_is_retried_tightened():
@@ -94,11 +96,14 @@ def test_only_a_failure_on_the_microscale_accuracy_is_retried_tightened():
     history = solve_load_path(on_noise, steps=2, max_cutbacks=4)
     assert [r.load_factor for r in history] == [0.5, 1.0]  # the same increments, no cut-back
     assert all(r.tightened and r.cutbacks == 0 for r in history)
+    # each step records why its first try failed
+    assert [r.tightened_because for r in history] == ["stalled at 0.5", "stalled at 1.0"]
     assert on_noise.calls == ["tighten", "relax"] * 2
     elsewhere = TighteningFakeProblem(0.1, accuracy_limited=False)  # e.g. an inverted element
     history = solve_load_path(elsewhere, steps=2, max_cutbacks=4)
     assert elsewhere.calls == [] and history[-1].load_factor == pytest.approx(1.0)
     assert any(r.cutbacks > 0 for r in history) and not any(r.tightened for r in history)
+    assert all(r.tightened_because is None for r in history)
 
 
 def test_cutback_gives_up_with_last_converged_state():

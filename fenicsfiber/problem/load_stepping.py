@@ -26,6 +26,8 @@ class LoadStepResult:
     noise_limited: bool = False
     # converged with the microscale tolerance tightened after a failed try (tighten_material)
     tightened: bool = False
+    # why that try failed (the problem's diagnosis: a stagnated residual or a saddle)
+    tightened_because: str | None = None
 
 
 @dataclasses.dataclass
@@ -74,6 +76,7 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
     previous, previous_increment = path.u_previous, path.previous_increment  # the step before ``saved``
     history = path.history
     tightened = False  # the material's tolerance, for the retries of the current step
+    tightened_because = None
     while load < 1.0 - 1e-12:
         trial = min(load + increment, 1.0)
         problem.set_load(trial)
@@ -85,7 +88,7 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
             problem.rollback()
             problem.set_load(load)
             if not tightened and problem.accuracy_limited and problem.tighten_material():
-                tightened = True
+                tightened, tightened_because = True, problem.diagnosis
                 continue  # the same increment, with a more accurate stress
             cuts += 1
             if cuts > max_cutbacks or 0.5 * increment < smallest * (1.0 - 1e-9):
@@ -108,11 +111,12 @@ def solve_load_path(problem: LoadSteppedProblem, steps: int, max_cutbacks: int =
         previous, previous_increment = saved, trial - load
         load, saved = trial, problem.u.x.array.copy()
         problem.commit()
-        result = LoadStepResult(load, iterations, residual, cuts, problem.noise_limited, tightened)
+        result = LoadStepResult(load, iterations, residual, cuts, problem.noise_limited, tightened,
+                                tightened_because)
         history.append(result)
         if tightened:
             problem.relax_material()
-        cuts, tightened = 0, False
+        cuts, tightened, tightened_because = 0, False, None
         if iterations < EASY_ITERATIONS:
             increment = min(nominal, 2.0 * increment)
         elif iterations > HARD_FRACTION * problem.max_iterations:

@@ -162,6 +162,9 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
                "newton_noise_limited_steps": int(sum(r.noise_limited for r in history)),
                # steps that converged only once the microscale tolerance was tightened
                "load_steps_tightened": int(sum(r.tightened for r in history)),
+               # and why each first try failed ("" if none)
+               "load_steps_tightened_because": "; ".join(f"load factor {r.load_factor:.6g}: {r.tightened_because}"
+                                                         for r in history if r.tightened),
                "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
                "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
     maps = networks = None

@@ -245,6 +245,34 @@ def test_secant_start_saves_iterations_and_keeps_the_stress(library):
         SolverOptions(secant=True)
 
 
+def test_predictor_that_raises_the_energy_is_not_used():
+    """The dx/dF predictor is a start only where it lowers the energy below the affine
+    start's: with the committed sensitivity spoiled inside the predictor's trust bound
+    (every interior node moved by 0.8 of it, in random directions), an evaluation is bit for
+    bit that of the affine start (the points as if they had no sensitivity); the true
+    sensitivity is used, and saves network iterations."""
+    lib = CompiledLibrary(generate("delaunay", 3, seed=5)[0])
+    points = [0, 1, 2]
+    model = NetworkModel(lib, params("delaunay"), points, TIGHT)  # predictor on (the default)
+    ramp(model, shear(0.1), steps=5)
+    fields = model.committed_fields()
+    F = np.tile(shear(0.12), (len(points), 1, 1))  # ΔF: 0.02 in F_01 (sensitivity column 1)
+
+    def answer(**changed):
+        fresh = NetworkModel(lib, params("delaunay"), points, TIGHT)
+        fresh.restore_fields({**fields, **{name: (fields[name][0], flat) for name, flat in changed.items()}})
+        tau, _, _, report = fresh.evaluate(F)
+        return tau, report.iterations
+
+    predicted = answer()
+    affine = answer(has_sens=np.zeros(len(points), np.bool_))
+    assert predicted[1].sum() < affine[1].sum()
+    sens = fields["sens"][1].reshape(-1, 9).copy()
+    sens[:, 1] = 4.0 * np.random.default_rng(0).choice([-1.0, 1.0], len(sens))  # moves of 0.08 ≤ 5 × 0.02
+    spoiled = answer(sens=sens.reshape(-1))
+    assert np.array_equal(spoiled[0], affine[0]) and np.array_equal(spoiled[1], affine[1])
+
+
 def test_committed_state_moves_to_a_fresh_model(library):
     """What a checkpoint saves is all the state there is: a fresh model given the
     committed fields answers the next F exactly as the original does."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from fenicsfiber.networks.energy_terms import affine_increment, strain_size
+from fenicsfiber.networks.energy_terms import affine_increment, energy_change, positions, strain_size
 from fenicsfiber.networks.kernel import CONVERGED, NOT_CONVERGED, REGULARISED, STRAIN_FLOOR, solve_network
 
 
@@ -31,6 +31,20 @@ TETHER_ESCALATIONS = 2
 
 #: Sub-increments of the continuation fallback for a network that failed at F.
 SUBSTEPS = 4
+
+
+@njit(cache=True)
+def _below_affine_energy(x_predicted, x_last, X, node_dof, fibers, L, EfAf, B, F, F_last, kt):
+    """Whether the predicted start has no more energy than the affine one, x_last + (F − F_last) X.
+    The solver only ever lowers the energy from its start, and its force test is relative
+    to the largest fiber force: from a start that stretches a chain of fibers far (seen
+    with a looser bound: λ ≈ 80, forces ~1e294) it accepts the start itself as converged."""
+    x_affine = x_last.copy()
+    affine_increment(x_affine, X, node_dof, F, F_last)
+    pos = np.empty((X.shape[0], 3))
+    positions(F, X, node_dof, x_affine, pos)
+    dU, _ = energy_change(pos, x_predicted - x_affine, X, node_dof, fibers, L, EfAf, B, F, kt)
+    return dU <= 0.0  # False for NaN (an overflowing fiber)
 
 
 @njit(cache=True)
@@ -73,6 +87,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
         if predictor and has_sens[qp]:
             # first-order predictor along dx/dF, trusted only while it moves nodes by at
             # most a few times the affine increment (near-floppy directions can blow up)
+            # and lowers the energy below the affine start's
             bound = 0.0
             for c in range(9):
                 bound = max(bound, abs(dF[c]))
@@ -83,7 +98,10 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                     s += sens[i, c] * dF[c]
                 x_int[i] += s
                 largest = max(largest, abs(s))
-            used_sensitivity = largest <= PREDICTOR_BOUND * bound + 1e-12
+            f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
+            used_sensitivity = (largest <= PREDICTOR_BOUND * bound + 1e-12
+                                and _below_affine_energy(x_int, x_start, Xk, dofs, fibers[f0:f1], L[f0:f1], EfAf, B,
+                                                         F[qp], F_last[qp], tether * EfAf))
             if not used_sensitivity:
                 x_int[:] = x_start
         if not used_sensitivity:

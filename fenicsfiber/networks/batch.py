@@ -1,6 +1,7 @@
 """numba driver over a batch of quadrature points, each with its own network state.
 
-Per point: a predictor (the last solve's dx/dF times ΔF, or the affine increment), then
+Per point: a predictor (the last solve's dx/dF times ΔF where that moves no node far and has
+no more energy than the affine increment, else the affine increment), then
 ``kernel.solve_network``; a network that fails is retried from the affine start, then by
 continuation from the last converged F in sub-increments, and last (if the options ask
 for it) with a fallback tether that is made ten times stiffer while it still fails,
@@ -87,7 +88,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
         if predictor and has_sens[qp]:
             # first-order predictor along dx/dF, trusted only while it moves nodes by at
             # most a few times the affine increment (near-floppy directions can blow up)
-            # and lowers the energy below the affine start's
+            # and has no more energy than the affine start
             bound = 0.0
             for c in range(9):
                 bound = max(bound, abs(dF[c]))

@@ -1,5 +1,7 @@
 """Network equilibrium, stress and tangent through the batched numba kernel."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from fenicsfiber.networks.model import (
     SolverOptions,
     deformed_positions,
 )
+from fenicsfiber.problem.protocols import MicroscaleModel
 
 B_OF = {"growth": 0.2, "delaunay": 3.0}
 TIGHT = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=400)
@@ -189,12 +192,17 @@ def test_rebase_moves_the_start_until_commit_or_rollback(library):
     model given the committed fields starts from)."""
     kind, lib = library
     options = FLOPPY if kind == "growth" else TIGHT
+    assert NetworkModel(lib, params(kind), [0], options).rebases_left == 0  # start = "committed"
+    options = dataclasses.replace(options, start="first_iterate")
     model = NetworkModel(lib, params(kind), [0, 1, 2], options)
+    assert isinstance(model, MicroscaleModel)
     ramp(model, shear(0.1), steps=5, tangent=False)
     F1, F2, F3 = (np.tile(shear(g), (3, 1, 1)) for g in (0.14, 0.141, 0.16))
     committed_F2 = model.evaluate(F2)
     model.evaluate(F1)
+    assert model.rebases_left == 1
     model.rebase()
+    assert model.rebases_left == 0
     rebased_F2 = model.evaluate(F2)
     assert rebased_F2[3].iterations.sum() < committed_F2[3].iterations.sum()
     change = np.abs(rebased_F2[0] - committed_F2[0]).max() / np.abs(committed_F2[0]).max()
@@ -203,10 +211,12 @@ def test_rebase_moves_the_start_until_commit_or_rollback(library):
     assert np.array_equal(model.evaluate(F2)[0], rebased_F2[0])  # still from F1's state
     model.rollback()
     assert np.array_equal(model.evaluate(F2)[0], committed_F2[0])
+    assert model.rebases_left == 1
     model.evaluate(F1)
     model.rebase()
     model.evaluate(F2)
     model.commit()
+    assert model.rebases_left == 1
     fresh = NetworkModel(lib, params(kind), [0, 1, 2], options)
     fresh.restore_fields(model.committed_fields())
     assert np.array_equal(model.evaluate(F3)[0], fresh.evaluate(F3)[0])

@@ -73,6 +73,11 @@ class MicroscaleModel(Protocol):
 
     def rebase(self) -> None: ...
 
+    @property
+    def rebases_left(self) -> int:
+        """How many more ``rebase`` calls this load step takes (4. above; 0 for a model
+        whose evaluations always start from the committed state)."""
+
 
 @runtime_checkable
 class QuadraturePointMaterial(Protocol):

@@ -139,17 +139,19 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 def replay_once(data, meta, library, fibers, changes: dict, every: int):
     """The recorded sequence on a fresh model with ``changes``: per evaluation the seconds,
-    iterations and saddle escapes, and the stresses at the step ends."""
+    iterations and saddle escapes; the stresses at the step ends (the last evaluation
+    before each commit) and those evaluations' indices."""
     from fenicsfiber.networks.model import NetworkModel, SolverOptions
 
     chosen = np.arange(len(data["assignment"]))[::every]
     options = dataclasses.replace(SolverOptions(**meta["options"]), **changes)
     model = NetworkModel(library, fibers, data["assignment"][chosen], options)
-    rows, step_ends, last_tau, k = [], [], None, 0
+    rows, step_ends, ends, last_tau, k = [], [], [], None, 0
     for call in meta["sequence"]:
         if call["call"] != "evaluate":
             if call["call"] == "commit" and last_tau is not None:
                 step_ends.append(last_tau)
+                ends.append(k - 1)
             getattr(model, call["call"])()
             continue
         # the recorded options of this call (a tightened retry has its own) with the changes
@@ -162,7 +164,7 @@ def replay_once(data, meta, library, fibers, changes: dict, every: int):
                      "escapes": int(report.saddle_escapes.sum()), "failed": int((~report.converged).sum())})
         last_tau = tau
         k += 1
-    return rows, np.array(step_ends), chosen
+    return rows, np.array(step_ends), ends, chosen
 
 
 def phase_table(meta, rows) -> list[list]:
@@ -176,9 +178,8 @@ def phase_table(meta, rows) -> list[list]:
             rebases += 1
         else:
             entry = table.setdefault(rebases, [0, 0, 0.0, 0])
-            row = rows[k]
-            entry[0], entry[1], entry[2], entry[3] = (entry[0] + 1, entry[1] + row["iterations"],
-                                                      entry[2] + row["seconds"], entry[3] + row["escapes"])
+            for i, value in enumerate((1, rows[k]["iterations"], rows[k]["seconds"], rows[k]["escapes"])):
+                entry[i] += value
             k += 1
     total_it = sum(e[1] for e in table.values()) or 1
     total_s = sum(e[2] for e in table.values()) or 1.0
@@ -191,7 +192,6 @@ def replay(args) -> int:
     import numba
 
     from fenicsfiber.io.tables import format_table
-
     from fenicsfiber.networks.model import compile_kernels
 
     numba.set_num_threads(args.threads)
@@ -203,15 +203,14 @@ def replay(args) -> int:
     results = {name: {"changes": changes, "seconds": [], "runs": []} for name, changes in variants}
     for repeat in range(args.repeats):
         for name, changes in (variants if repeat % 2 == 0 else variants[::-1]):
-            rows, ends, chosen = replay_once(data, meta, library, fibers, changes, args.points)
+            rows, ends, end_index, chosen = replay_once(data, meta, library, fibers, changes, args.points)
             results[name]["seconds"].append(sum(r["seconds"] for r in rows))
             results[name]["runs"].append((rows, ends))
     base_name = variants[0][0]
     base_rows, base_ends = results[base_name]["runs"][0]
-    recorded = data["tau"][:, chosen]
-    recorded_ends = recorded[ends_index(meta)]
+    recorded_ends = data["tau"][end_index][:, chosen]
     as_recorded = None if variants[0][1] else bool(np.array_equal(base_ends, recorded_ends))
-    from_recording = relative_difference(base_ends, recorded_ends)
+    from_recording = quantiles(relative_difference(base_ends, recorded_ends))
     table = []
     for name, result in results.items():
         rows, ends = result["runs"][0]
@@ -219,8 +218,7 @@ def replay(args) -> int:
         best = min(result["seconds"])
         result.update(iterations=sum(r["iterations"] for r in rows), escapes=sum(r["escapes"] for r in rows),
                       failed=sum(r["failed"] for r in rows), best_seconds=best,
-                      stress_difference={"median": float(np.median(diff)), "p90": float(np.percentile(diff, 90)),
-                                         "max": float(diff.max())})
+                      stress_difference=quantiles(diff))
         table.append([name, ",".join(f"{k}={v}" for k, v in result["changes"].items()) or "(as recorded)",
                       result["iterations"], result["escapes"], result["failed"], f"{best:.2f}",
                       f"{best / min(results[base_name]['seconds']):.3f}",
@@ -231,7 +229,7 @@ def replay(args) -> int:
     if as_recorded is not None:
         print(f"as recorded (first variant, bit for bit at the step ends): {'yes' if as_recorded else 'no'}")
     print(f"{base_name} against the recorded run (this code against the recording's, step-end τ): median / p90 / "
-          f"max {np.median(from_recording):.1e} / {np.percentile(from_recording, 90):.1e} / {from_recording.max():.1e}")
+          "max " + " / ".join(f"{v:.1e}" for v in from_recording.values()))
     print(format_table(["variant", "changes", "network iterations", "saddle escapes", "failed", "kernel s (best)",
                         f"× {base_name}", f"step-end τ diff from {base_name}: median/p90/max"], table))
     print()
@@ -240,10 +238,7 @@ def replay(args) -> int:
                        phase_table(meta, base_rows)))
     Path(args.output).write_text(json.dumps({"file": args.file, "points": len(chosen), "threads": args.threads,
                                              "variants": results, "as_recorded": as_recorded,
-                                             "first_variant_against_recording": {
-                                                 "median": float(np.median(from_recording)),
-                                                 "p90": float(np.percentile(from_recording, 90)),
-                                                 "max": float(from_recording.max())}}, indent=2))
+                                             "first_variant_against_recording": from_recording}, indent=2))
     return 0
 
 
@@ -254,16 +249,8 @@ def relative_difference(tau, reference) -> np.ndarray:
     return np.abs(tau - reference).reshape(*shape, 9).max(axis=2) / scale
 
 
-def ends_index(meta) -> list[int]:
-    """The evaluation indices whose state each commit took (the last before it)."""
-    index, last, ends = -1, None, []
-    for call in meta["sequence"]:
-        if call["call"] == "evaluate":
-            index += 1
-            last = index
-        elif call["call"] == "commit" and last is not None:
-            ends.append(last)
-    return ends
+def quantiles(diff: np.ndarray) -> dict:
+    return {"median": float(np.median(diff)), "p90": float(np.percentile(diff, 90)), "max": float(diff.max())}
 
 
 def main() -> int:

@@ -2,7 +2,6 @@
 
 import dataclasses
 
-import basix
 import numpy as np
 import pytest
 import ufl
@@ -10,7 +9,7 @@ from dolfinx import fem, mesh as dmesh
 from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 
-from fenicsfiber.coupling import NetworkStress, network_assignment
+from fenicsfiber.coupling import NetworkStress, gauss_points, network_assignment
 from fenicsfiber.errors import ConvergenceError, SceneError
 from fenicsfiber.materials import NeoHookean
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
@@ -169,18 +168,15 @@ def test_position_placement_depends_on_the_point_and_the_seed_only():
 
 
 def test_position_placement_puts_the_same_networks_in_both_layouts_refined_patch():
-    from fenicsfiber.coupling.network_stress import FULL_DEGREE
-
-    points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
     placed = []
     for layout in ("tensor", "local"):
         gel = build_gel_mesh(GelGeometry(thickness=30.0, layout=layout))
-        cells = np.arange(gel.mesh.topology.index_map(3).size_local, dtype=np.int32)
-        where = fem.Expression(ufl.SpatialCoordinate(gel.mesh), points).eval(gel.mesh, cells).reshape(-1, 3)
+        points = gauss_points(gel.mesh)
+        where = fem.Expression(ufl.SpatialCoordinate(gel.mesh), points.reference).eval(
+            gel.mesh, points.cells).reshape(-1, 3)
         g = gel.geometry
         patch = (where[:, 0] < g.refined_length) & (where[:, 1] > g.thickness - g.refined_depth)
-        ids = network_assignment("position", gel.mesh.topology.original_cell_index[cells], len(points), 50,
-                                 seed=0, positions=where)
+        ids = network_assignment("position", points.original, len(points.reference), 50, seed=0, positions=where)
         pairs = np.column_stack([np.round(where[patch], 6), ids[patch]])
         placed.append(np.concatenate(MPI.COMM_WORLD.allgather(pairs)))
     tensor, local = (p[np.lexsort(p.T[::-1])] for p in placed)

@@ -1,6 +1,8 @@
-"""Coupling of microscale network kernels to the DOLFINx macro problem at quadrature points."""
+"""Coupling of microscale models (fiber networks, or any ``MicroscaleModel``) to the
+DOLFINx macro problem at quadrature points."""
 
+from fenicsfiber.coupling.microscale_stress import GaussPoints, MicroscaleStress, gauss_points
 from fenicsfiber.coupling.network_stress import NetworkStress
 from fenicsfiber.networks.placement import network_assignment
 
-__all__ = ["NetworkStress", "network_assignment"]
+__all__ = ["GaussPoints", "MicroscaleStress", "NetworkStress", "gauss_points", "network_assignment"]

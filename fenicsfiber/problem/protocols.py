@@ -7,11 +7,12 @@ Three kinds, told apart by the protocol they implement, never by probing:
 - ``UFLStress``: a UFL first Piola–Kirchhoff stress without an energy (integrated
   with the full rule only; used by the tests' twins of the network stress).
 - ``QuadraturePointMaterial``: stresses supplied at the Gauss points by a microscale
-  model (``fenicsfiber.coupling.NetworkStress``), optionally plus a continuum
+  model (``fenicsfiber.coupling.MicroscaleStress``, ``NetworkStress``), optionally plus a continuum
   ``matrix`` energy that the problem integrates with the scene's volumetric rule.
 
 Plugging in another microscale model means implementing ``MicroscaleModel`` (plain
-numpy, no DOLFINx) and wrapping it like ``NetworkStress`` wraps ``NetworkModel``.
+numpy, no DOLFINx) and passing it to ``fenicsfiber.coupling.MicroscaleStress``, which
+makes it a ``QuadraturePointMaterial`` (``NetworkStress`` is that, with the networks).
 Its contract — deterministic micro states — is what makes the macro residual a
 function of the displacement alone, so Newton converges and the result does not
 depend on the iterate sequence, the load-step history within a step, or the rank count:
@@ -55,6 +56,16 @@ class UFLStress(Protocol):
         """First Piola–Kirchhoff stress (kPa) as a UFL expression of F."""
 
 
+class MicroscaleReport(Protocol):
+    """What a ``MicroscaleModel.evaluate`` says besides its stresses."""
+
+    #: (point index, residual) of each point that failed (its stress is NaN)
+    failures: list[tuple[int, float]]
+    #: (points,) int: the work each point took (networks: Newton iterations); 0 where its
+    #: state did not move from its start (then the evaluation is no step's start, 4. above)
+    iterations: np.ndarray
+
+
 @runtime_checkable
 class MicroscaleModel(Protocol):
     """A microscale model at ``points`` quadrature points (plain numpy, kPa)."""
@@ -62,10 +73,12 @@ class MicroscaleModel(Protocol):
     @property
     def points(self) -> int: ...
 
-    def evaluate(self, F: np.ndarray, tangent: bool = False, raise_on_failure: bool = True):
+    def evaluate(self, F: np.ndarray, tangent: bool = False,
+                 raise_on_failure: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, MicroscaleReport]:
         """F (points, 3, 3) → (τ = Jσ, σ, dτ/dF (points, 3, 3, 3, 3) or None, report),
-        from the committed state only.  Points that failed get NaN stress and are
-        listed in ``report.failures``."""
+        from the committed state only, with dτ_ij/dF_kl at [:, i, j, k, l].  Points that
+        failed get NaN stress and are listed in ``report.failures`` (raised instead
+        with ``raise_on_failure``)."""
 
     def commit(self) -> None: ...
 

@@ -1,0 +1,229 @@
+"""Any microscale model at the quadrature points of a DOLFINx problem (kPa, µm).
+
+The macro deformation gradient F = I + ∇u is evaluated at the 2×2×2 Gauss points of
+each owned hexahedron with one compiled ``fem.Expression``; the model (a
+``fenicsfiber.problem.protocols.MicroscaleModel``: plain numpy, no DOLFINx) turns it into
+the Kirchhoff stress τ = Jσ and dτ/dF, converted here to the first Piola–Kirchhoff stress
+P = τ F⁻ᵀ and dP/dF and written into quadrature-space functions that the residual
+∫ P : ∇v dx and Jacobian ∫ (dP/dF : ∇δu) : ∇v dx read.  ``update()`` runs once per
+Newton iterate, inside the SNES residual callback (again at an unchanged u it is free);
+a point that fails on one rank rejects the iterate on every rank.
+
+Plugging in another microscale model takes the model and nothing else::
+
+    points = gauss_points(domain)             # this rank's owned cells × 8 points
+    material = MicroscaleStress(domain, MyModel(points.count), matrix=None)
+    problem = HyperelasticProblem(domain, material, boundary_conditions)
+
+``MyModel`` implements ``MicroscaleModel`` (``evaluate``, ``commit``, ``rollback``,
+``rebase``, ``rebases_left``, ``points``); its points are the owned cells' Gauss points
+in ``points.cells`` order, 8 per cell (``points.keys`` numbers them independently of
+the partition).  ``NetworkStress`` is this class with the fiber networks as the model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import basix
+import basix.ufl
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+from fenicsfiber.problem.protocols import MicroscaleModel
+from fenicsfiber.networks.stress_measures import first_piola
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussPoints:
+    """This rank's quadrature points: ``reference`` (8, 3) on the reference hexahedron,
+    the owned ``cells``, their ``original`` (input-mesh) indices and one partition-
+    independent int64 key per point (cell original index × 8 + point index)."""
+
+    reference: np.ndarray
+    cells: np.ndarray
+    original: np.ndarray
+    keys: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.keys)
+
+
+def gauss_points(domain) -> GaussPoints:
+    """The Gauss points at which a ``MicroscaleStress`` on ``domain`` evaluates its model."""
+    reference, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
+    cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+    original = np.asarray(domain.topology.original_cell_index, np.int64)[cells]
+    keys = (original[:, None] * len(reference) + np.arange(len(reference))).ravel()
+    return GaussPoints(reference, cells, original, keys)
+
+
+class MicroscaleStress:
+    """A ``QuadraturePointMaterial`` whose stress a ``MicroscaleModel`` supplies.
+
+    ``matrix`` is a continuum ``StrainEnergy`` (kPa) that the problem adds at the macro
+    scale with the scene's volumetric rule, or None.  ``summary_prefix`` names the keys
+    of ``solver_summary`` (``<prefix>_evaluations``, ``time_<prefix>_kernel_s``, …)."""
+
+    summary_prefix = "microscale"
+
+    def __init__(self, domain, model: MicroscaleModel, matrix=None):
+        if not isinstance(model, MicroscaleModel):
+            raise TypeError(f"model must implement fenicsfiber.problem.protocols.MicroscaleModel, "
+                            f"got {type(model).__name__}")
+        layout = gauss_points(domain)
+        if model.points != layout.count:
+            raise ValueError(f"model.points must be {layout.count} (this rank's {len(layout.cells)} owned "
+                             f"cells × {len(layout.reference)} Gauss points), got {model.points}")
+        self.domain = domain
+        self.points, self.cells, self.point_keys = layout.reference, layout.cells, layout.keys
+        self.model = model
+        self.matrix = matrix
+        cell = domain.basix_cell()
+        self._P = fem.Function(fem.functionspace(
+            domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3), degree=FULL_DEGREE)))
+        self._dP = fem.Function(fem.functionspace(
+            domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3, 3, 3), degree=FULL_DEGREE)))
+        self._slots = self._P.function_space.dofmap.list[self.cells].ravel()
+        self.failures = []
+        self.last_report = None
+        self._seconds = np.zeros(3)  # this rank's time in: F expression, the model, everything in update
+        self.evaluations = 0
+        # the model's work per point (report.iterations), summed over the evaluations: where
+        # the time goes, point by point (the cost field of benchmarks/weak_scaling.py)
+        self.point_iterations = np.zeros(model.points, np.int64)
+        self._iterations_before = 0  # all points' iterations before a restart (on one rank)
+        self._evaluated_F = None  # F of the last update (the micro state is a function of it)
+        self._evaluated_ok = False
+        self._sigma = None
+
+    # --- forms ---------------------------------------------------------------
+    def forms(self, u, v, du):
+        self._F = fem.Expression(ufl.Identity(3) + ufl.grad(u), self.points)
+        dx = ufl.Measure("dx", domain=self.domain, metadata={"quadrature_degree": FULL_DEGREE})
+        i, j, k, l = ufl.indices(4)
+        residual = ufl.inner(self._P, ufl.grad(v)) * dx
+        tangent = ufl.as_tensor(self._dP[i, j, k, l] * ufl.grad(du)[k, l], (i, j))
+        return residual, ufl.inner(tangent, ufl.grad(v)) * dx
+
+    def deformation_gradient(self) -> np.ndarray:
+        return self._F.eval(self.domain, self.cells).reshape(-1, 3, 3)
+
+    def update(self) -> bool:
+        """Recompute P and dP/dF at the current u; False (on every rank) if any point
+        failed or F is inadmissible.  The model starts from its committed state, so the
+        result is a function of u alone, and a second call at the same u returns the
+        first one's answer."""
+        started = time.perf_counter()
+        F = self.deformation_gradient()
+        evaluated = time.perf_counter()
+        unchanged = self._evaluated_F is not None and np.array_equal(F, self._evaluated_F)
+        if self.domain.comm.allreduce(int(unchanged), op=MPI.MIN):
+            return self._evaluated_ok
+        admissible = bool(np.all(np.isfinite(F))) and bool(np.all(np.linalg.det(F) > 0))
+        self.failures = []
+        report = None
+        if admissible:
+            tau, dtau, report = self._evaluate(F)
+            self.last_report = report
+            self.failures = report.failures
+            self.point_iterations += report.iterations
+        self.evaluations += 1
+        self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
+        # SolverOptions.start-like warm starts: the load step's first (and second) evaluation
+        # that moved some point (in the first step u = 0 leaves F = I) becomes the start of
+        # the step's later ones, which then move the states by a Newton correction, not by
+        # a load increment
+        moved = admissible and self.model.rebases_left > 0 and bool(np.any(report.iterations > 0))
+        iterations = int(report.iterations.sum()) if admissible else 0
+        local = [int(not admissible), len(self.failures), int(moved), iterations, *self._counts(report)]
+        inadmissible, failed, moved, iterations, *counts = self.domain.comm.allreduce(np.array(local), op=MPI.SUM)
+        self._evaluated(iterations, counts, moved, time.perf_counter() - evaluated)
+        self._evaluated_F, self._evaluated_ok = F, not (inadmissible or failed)
+        if not self._evaluated_ok:
+            self._rejected(failed)
+            return False
+        if moved:
+            self.model.rebase()
+        self._sigma = tau / np.linalg.det(F)[:, None, None]
+        P, dP = first_piola(tau, dtau, F)
+        self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
+        self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
+        self._accepted(report)
+        self._seconds[2] += time.perf_counter() - started
+        return True
+
+    # --- what a model with more to say replaces (NetworkStress) -----------------
+    def _evaluate(self, F):
+        """(τ, dτ/dF, report) of the model at F (points, 3, 3)."""
+        tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
+        return tau, dtau, report
+
+    def _counts(self, report) -> list[int]:
+        """This rank's counts of an evaluation to sum over the ranks with the failures."""
+        return []
+
+    def _evaluated(self, iterations: int, counts: list[int], moved: bool, seconds: float) -> None:
+        """After every evaluation, collectively: the work summed over the ranks, ``_counts``'
+        sums, whether it became the step's start, rank 0's seconds in the model."""
+
+    def _rejected(self, failed: int) -> None:
+        """The iterate is rejected (``failed`` points over all ranks, or an inadmissible F)."""
+
+    def _accepted(self, report) -> None:
+        """The evaluation's stress and tangent are in the quadrature functions."""
+
+    def _forget_evaluation(self) -> None:
+        """The next update evaluates again: the stress at a given F has changed or the
+        trial state is gone."""
+        self._evaluated_F = None
+
+    # --- QuadraturePointMaterial ---------------------------------------------
+    def stability_tangent(self, on: bool) -> None:
+        """The model's tangent is the one that decides stability too."""
+
+    def cauchy_gauss(self) -> np.ndarray:
+        """The model's Cauchy stress (kPa) at the Gauss points of the owned cells, from the
+        last update (without the matrix term, which the problem integrates)."""
+        return self._sigma
+
+    def commit(self) -> None:
+        self.model.commit()
+
+    def rollback(self) -> None:
+        self.model.rollback()
+        self._forget_evaluation()  # the trial state is gone
+
+    def solver_summary(self) -> dict:
+        """Over the run (all ranks): the model's evaluations (one per Newton iterate) and
+        work, the seconds spent (slowest rank) and the per-rank balance (max / mean of the
+        model's time and of the points)."""
+        comm, name = self.domain.comm, self.summary_prefix
+        points = comm.allreduce(self.model.points, op=MPI.SUM)
+        seconds, total = np.zeros(3), np.zeros(3)
+        comm.Allreduce(self._seconds, seconds, op=MPI.MAX)
+        comm.Allreduce(self._seconds, total, op=MPI.SUM)
+        mean_kernel = total[1] / comm.size
+        return {f"{name}_evaluations": self.evaluations,
+                # the model's work (network Newton iterations) over all points and evaluations
+                # (all ranks), which unlike its seconds does not depend on the machine's load
+                f"{name}_iterations": self._total_iterations(),
+                # where the time goes (the slowest rank's seconds; the rest of wall_time_s is
+                # assembly, the linear solves and output)
+                "time_deformation_gradient_s": float(seconds[0]),
+                f"time_{name}_kernel_s": float(seconds[1]),
+                "time_stress_update_s": float(seconds[2]),
+                # ranks owning the FA cells solve the hardest networks: slowest / mean rank
+                f"{name}_kernel_imbalance": float(seconds[1] / mean_kernel) if mean_kernel > 0 else 1.0,
+                f"{name}_points_imbalance": float(comm.allreduce(self.model.points, op=MPI.MAX) * comm.size
+                                                  / max(points, 1))}
+
+    def _total_iterations(self) -> int:
+        """The model's work over all points, evaluations and ranks, that before a restart
+        included (collective)."""
+        return self.domain.comm.allreduce(self._iterations_before + int(self.point_iterations.sum()), op=MPI.SUM)

@@ -32,10 +32,12 @@ class NumpyNeoHookean:
     """τ = G(F Fᵀ − I) + λ ln J I (W = G/2 (I₁ − 3 − 2 ln J) + λ/2 (ln J)²) and
     dτ_ij/dF_kl = G(δ_ik F_jl + F_il δ_jk) + λ F⁻¹_lk δ_ij, at ``points`` points.  It has no
     state; ``rebases`` > 0 asks for that many rebases per load step (counted), and
-    ``fail_at`` makes that point fail on rank 0 from ``fail_after`` evaluations on."""
+    ``fail_at`` makes that point's stress NaN on rank 0 from ``fail_after`` evaluations on,
+    listed in the report's failures or (a faulty model) not."""
 
-    def __init__(self, points, rebases=0, fail_at=None, fail_after=0):
+    def __init__(self, points, rebases=0, fail_at=None, fail_after=0, reports_failure=True):
         self._points, self.rebases, self.fail_at, self.fail_after = points, rebases, fail_at, fail_after
+        self.reports_failure = reports_failure
         self.calls = {"evaluate": 0, "commit": 0, "rollback": 0, "rebase": 0}
         self._taken = 0
         self._committed_F = np.tile(np.eye(3), (points, 1, 1))
@@ -58,7 +60,7 @@ class NumpyNeoHookean:
         if (self.fail_at is not None and MPI.COMM_WORLD.rank == 0
                 and self.calls["evaluate"] > self.fail_after):
             tau[self.fail_at] = np.nan
-            failures = [(self.fail_at, np.inf)]
+            failures = [(self.fail_at, np.inf)] if self.reports_failure else []
         self._last_F = F.copy()
         return tau, tau / J[:, None, None], dtau, Report(moved, failures)
 
@@ -134,10 +136,16 @@ def test_a_model_asking_for_a_rebase_gets_one_per_load_step_after_its_first_move
     problem.destroy()
 
 
-def test_a_point_failing_on_one_rank_rejects_the_iterate_on_every_rank():
+@pytest.mark.parametrize("reported", [True, False])
+def test_a_point_failing_on_one_rank_rejects_the_iterate_on_every_rank(reported, caplog):
+    """Reported or not (a NaN the model did not list), a failed point on rank 0 rejects
+    the iterate everywhere: cut back, failed again, stopped, on every rank."""
     with pytest.raises(ConvergenceError) as err:
-        solve(lambda mesh: plugged(mesh, fail_at=3, fail_after=2), steps=1)
-    assert err.value.last_converged_load == 0.0  # cut back, failed again, stopped: on every rank
+        solve(lambda mesh: plugged(mesh, fail_at=3, fail_after=2, reports_failure=reported), steps=1)
+    assert err.value.last_converged_load == 0.0
+    if MPI.COMM_WORLD.rank == 0:
+        rejected = [r.getMessage() for r in caplog.records if "macro iterate rejected" in r.getMessage()]
+        assert rejected and all("1 point(s) of NumpyNeoHookean failed" in m for m in rejected)
 
 
 def test_a_model_of_the_wrong_size_or_kind_is_refused():
@@ -148,6 +156,20 @@ def test_a_model_of_the_wrong_size_or_kind_is_refused():
         MicroscaleStress(mesh, NumpyNeoHookean(count + 1))
     with pytest.raises(TypeError, match="MicroscaleModel"):
         MicroscaleStress(mesh, NeoHookean())
+
+
+def test_a_model_answering_in_the_wrong_shape_is_named():
+    class Flat(NumpyNeoHookean):
+        def evaluate(self, F, tangent=False, raise_on_failure=True):
+            tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
+            return tau, sigma, dtau.reshape(len(F), 9, 9), report
+
+    the_gel = gel()
+    material = MicroscaleStress(the_gel.mesh, Flat(gauss_points(the_gel.mesh).count))
+    problem = HyperelasticProblem(the_gel.mesh, material, *gel_traction(the_gel, 0.5))
+    with pytest.raises(ValueError, match=r"Flat.evaluate returned dτ/dF of shape \(\d+, 9, 9\), expected"):
+        material.update()
+    problem.destroy()
 
 
 def test_gauss_point_keys_do_not_depend_on_the_partition():

@@ -24,6 +24,7 @@ the partition).  ``NetworkStress`` is this class with the fiber networks as the 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 
 import basix
@@ -36,6 +37,8 @@ from mpi4py import MPI
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 from fenicsfiber.problem.protocols import MicroscaleModel
 from fenicsfiber.networks.stress_measures import first_piola
+
+_log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,8 +133,9 @@ class MicroscaleStress:
         report = None
         if admissible:
             tau, dtau, report = self._evaluate(F)
+            self._check_shapes(tau, dtau, report)
             self.last_report = report
-            self.failures = report.failures
+            self.failures = report.failures + self._unreported(tau, dtau, report.failures)
             self.point_iterations += report.iterations
         self.evaluations += 1
         self._seconds[:2] += (evaluated - started, time.perf_counter() - evaluated)
@@ -158,6 +162,22 @@ class MicroscaleStress:
         self._seconds[2] += time.perf_counter() - started
         return True
 
+    def _check_shapes(self, tau, dtau, report) -> None:
+        n = self.model.points
+        for name, value, shape in (("τ", tau, (n, 3, 3)), ("dτ/dF", dtau, (n, 3, 3, 3, 3)),
+                                   ("report.iterations", report.iterations, (n,))):
+            if np.shape(value) != shape:
+                raise ValueError(f"{type(self.model).__name__}.evaluate returned {name} of shape "
+                                 f"{np.shape(value)}, expected {shape} (MicroscaleModel)")
+
+    @staticmethod
+    def _unreported(tau, dtau, failures) -> list[tuple[int, float]]:
+        """Points whose τ or dτ/dF is not finite though the model did not list them as
+        failed: failed too (a NaN in the residual would else reach SNES unexplained)."""
+        bad = ~(np.isfinite(tau).reshape(len(tau), -1).all(axis=1) & np.isfinite(dtau).reshape(len(dtau), -1).all(axis=1))
+        bad[[i for i, _ in failures]] = False
+        return [(int(i), float("nan")) for i in np.nonzero(bad)[0]]
+
     # --- what a model with more to say replaces (NetworkStress) -----------------
     def _evaluate(self, F):
         """(τ, dτ/dF, report) of the model at F (points, 3, 3)."""
@@ -174,6 +194,9 @@ class MicroscaleStress:
 
     def _rejected(self, failed: int) -> None:
         """The iterate is rejected (``failed`` points over all ranks, or an inadmissible F)."""
+        if self.domain.comm.rank == 0:  # why, before SNES reports a non-finite residual
+            _log.warning("macro iterate rejected: %s", f"{failed} point(s) of {type(self.model).__name__} failed"
+                         if failed else "F non-finite or det F <= 0 at some Gauss point")
 
     def _accepted(self, report) -> None:
         """The evaluation's stress and tangent are in the quadrature functions."""

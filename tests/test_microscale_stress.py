@@ -1,72 +1,56 @@
 """MicroscaleStress: any MicroscaleModel as the macro problem's stress (the plug-in path).
 
-The plug-in here is a compressible neo-Hookean law written in plain numpy as a
-``MicroscaleModel`` (its own τ and dτ/dF, independent of the package's UFL energy); its
-twin is ``materials.NeoHookean`` integrated by UFL with the same full 2×2×2 rule.  The same
-residual and Jacobian must give the same Newton path and the same displacement."""
+The plug-in is the demo's (demos/plugin_microscale_model.py): a compressible neo-Hookean
+law written in plain numpy, its own τ and dτ/dF, independent of the package's UFL energy.
+Its twin is ``materials.NeoHookean`` integrated by UFL with the same full 2×2×2 rule: the
+same residual and Jacobian must give the same Newton path and the same displacement.
+A subclass here adds what the contract tests need: rebases asked for, failed points."""
+
+import sys
 
 import numpy as np
 import pytest
 import ufl
+from conftest import REPO
 from dolfinx import fem
 from mpi4py import MPI
 
 from fenicsfiber.coupling import MicroscaleStress, gauss_points
 from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.materials import NeoHookean
-from fenicsfiber.mesh import GelGeometry, build_gel_mesh
-from fenicsfiber.problem import HyperelasticProblem, solve_load_path
+from fenicsfiber.problem import HyperelasticProblem
 from fenicsfiber.problem.loads import gel_traction
 from fenicsfiber.problem.protocols import MicroscaleModel, QuadraturePointMaterial
 
-G, NU = 0.01, 0.3  # kPa; far from locking, so full integration is the right rule for both
-LAME = 2.0 * G * NU / (1.0 - 2.0 * NU)
+sys.path.insert(0, str(REPO / "demos"))
+import plugin_microscale_model as demo  # noqa: E402
+
+G, NU = demo.G, demo.NU
 
 
-class Report:
-    def __init__(self, iterations, failures=()):
-        self.iterations, self.failures = iterations, list(failures)
-
-
-class NumpyNeoHookean:
-    """τ = G(F Fᵀ − I) + λ ln J I (W = G/2 (I₁ − 3 − 2 ln J) + λ/2 (ln J)²) and
-    dτ_ij/dF_kl = G(δ_ik F_jl + F_il δ_jk) + λ F⁻¹_lk δ_ij, at ``points`` points.  It has no
-    state; ``rebases`` > 0 asks for that many rebases per load step (counted), and
-    ``fail_at`` makes that point's stress NaN on rank 0 from ``fail_after`` evaluations on,
-    listed in the report's failures or (a faulty model) not."""
+class ProbedNeoHookean(demo.NumpyNeoHookean):
+    """The demo's model, counting its calls; ``rebases`` > 0 asks for that many rebases per
+    load step, and ``fail_at`` makes that point's stress NaN on rank 0 from ``fail_after``
+    evaluations on, listed in the report's failures or (a faulty model) not."""
 
     def __init__(self, points, rebases=0, fail_at=None, fail_after=0, reports_failure=True):
-        self._points, self.rebases, self.fail_at, self.fail_after = points, rebases, fail_at, fail_after
-        self.reports_failure = reports_failure
+        super().__init__(points)
+        self.rebases, self.fail_at, self.fail_after, self.reports_failure = rebases, fail_at, fail_after, reports_failure
         self.calls = {"evaluate": 0, "commit": 0, "rollback": 0, "rebase": 0}
         self._taken = 0
-        self._committed_F = np.tile(np.eye(3), (points, 1, 1))
-
-    @property
-    def points(self):
-        return self._points
 
     def evaluate(self, F, tangent=False, raise_on_failure=True):
         self.calls["evaluate"] += 1
-        I = np.eye(3)
-        J = np.linalg.det(F)
-        tau = G * (F @ np.swapaxes(F, 1, 2) - I) + LAME * np.log(J)[:, None, None] * I
-        dtau = None
-        if tangent:
-            dtau = (G * (np.einsum("ik,njl->nijkl", I, F) + np.einsum("nil,jk->nijkl", F, I))
-                    + LAME * np.einsum("nlk,ij->nijkl", np.linalg.inv(F), I))
-        moved = np.any((F != self._committed_F).reshape(len(F), 9), axis=1).astype(np.int64)
-        failures = []
-        if (self.fail_at is not None and MPI.COMM_WORLD.rank == 0
-                and self.calls["evaluate"] > self.fail_after):
+        tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
+        if self.fail_at is not None and MPI.COMM_WORLD.rank == 0 and self.calls["evaluate"] > self.fail_after:
             tau[self.fail_at] = np.nan
-            failures = [(self.fail_at, np.inf)] if self.reports_failure else []
-        self._last_F = F.copy()
-        return tau, tau / J[:, None, None], dtau, Report(moved, failures)
+            report.failures = [(self.fail_at, np.inf)] if self.reports_failure else []
+        return tau, sigma, dtau, report
 
     def commit(self):
         self.calls["commit"] += 1
-        self._committed_F, self._taken = self._last_F, 0
+        super().commit()
+        self._taken = 0
 
     def rollback(self):
         self.calls["rollback"] += 1
@@ -81,43 +65,23 @@ class NumpyNeoHookean:
         return max(self.rebases - self._taken, 0)
 
 
-def gel(comm=MPI.COMM_WORLD):
-    return build_gel_mesh(GelGeometry(thickness=4.0, length=20.0, refined_length=16.0, fa_start=6.0,
-                                      fa_end=10.0, fine_size=2.0, coarse_size=4.0, refined_depth=2.0), comm)
-
-
-def solve(material_of, force=0.5, steps=2):
-    """(owned displacement dofs, load steps, problem) of the small gel under FA traction."""
-    mesh = gel()
-    material = material_of(mesh.mesh)
-    problem = HyperelasticProblem(mesh.mesh, material, *gel_traction(mesh, force),
-                                  {"volumetric_integration": "full", "petsc_options": {"snes_rtol": 1e-10}})
-    history = solve_load_path(problem, steps=steps, max_cutbacks=1)
-    owned = problem.V.dofmap.index_map.size_local * 3
-    return problem.u.x.array[:owned].copy(), history, problem
-
-
-def norm(values):
-    return np.sqrt(MPI.COMM_WORLD.allreduce(float(np.sum(values**2)), op=MPI.SUM))
-
-
-def plugged(mesh, **kwargs):
-    return MicroscaleStress(mesh, NumpyNeoHookean(gauss_points(mesh).count, **kwargs))
+def probed(mesh, **kwargs):
+    return MicroscaleStress(mesh, ProbedNeoHookean(gauss_points(mesh).count, **kwargs))
 
 
 def test_a_numpy_model_plugged_in_gives_its_ufl_twins_newton_path_and_answer():
-    u_twin, steps_twin, twin = solve(lambda mesh: NeoHookean(G=G, nu=NU))
+    u_twin, steps_twin, twin = demo.solve(lambda mesh: NeoHookean(G=G, nu=NU))
     # the twin's Cauchy stress at the Gauss points, from UFL's derivative of its energy
     F = twin.F
     P = ufl.diff(sum(twin.material.energy_parts(F)), F)
     points = gauss_points(twin.domain)
     sigma_twin = fem.Expression(P * F.T / ufl.det(F), points.reference).eval(twin.domain, points.cells)
     twin.destroy()
-    u, steps, problem = solve(plugged)
+    u, steps, problem = demo.solve(probed)
     material = problem.material
     assert isinstance(material, QuadraturePointMaterial) and isinstance(material.model, MicroscaleModel)
-    assert norm(u_twin) > 1e-2  # a finite deformation (µm), not a linear one
-    assert norm(u - u_twin) <= 1e-10 * norm(u_twin)
+    assert demo.norm(u_twin) > 1e-2  # a finite deformation (µm), not a linear one
+    assert demo.norm(u - u_twin) <= 1e-10 * demo.norm(u_twin)  # measured: 2.6e-16
     assert [s.iterations for s in steps] == [s.iterations for s in steps_twin]  # the same tangent
     assert material.model.calls["commit"] == len(steps) and material.model.calls["rebase"] == 0
     sigma = material.cauchy_gauss().reshape(sigma_twin.shape)
@@ -128,8 +92,14 @@ def test_a_numpy_model_plugged_in_gives_its_ufl_twins_newton_path_and_answer():
     problem.destroy()
 
 
+def test_the_plugin_demo_runs_and_agrees_with_its_twin(capsys):
+    assert demo.main() == 0
+    if MPI.COMM_WORLD.rank == 0:
+        assert "relative difference" in capsys.readouterr().out
+
+
 def test_a_model_asking_for_a_rebase_gets_one_per_load_step_after_its_first_moved_evaluation():
-    _, steps, problem = solve(lambda mesh: plugged(mesh, rebases=1))
+    _, steps, problem = demo.solve(lambda mesh: probed(mesh, rebases=1))
     calls = problem.material.model.calls
     # step 1 starts at u = 0 (F = I everywhere: nothing moved, no rebase); each step rebases once
     assert calls["rebase"] == len(steps) == calls["commit"]
@@ -141,32 +111,32 @@ def test_a_point_failing_on_one_rank_rejects_the_iterate_on_every_rank(reported,
     """Reported or not (a NaN the model did not list), a failed point on rank 0 rejects
     the iterate everywhere: cut back, failed again, stopped, on every rank."""
     with pytest.raises(ConvergenceError) as err:
-        solve(lambda mesh: plugged(mesh, fail_at=3, fail_after=2, reports_failure=reported), steps=1)
+        demo.solve(lambda mesh: probed(mesh, fail_at=3, fail_after=2, reports_failure=reported), steps=1)
     assert err.value.last_converged_load == 0.0
     if MPI.COMM_WORLD.rank == 0:
         rejected = [r.getMessage() for r in caplog.records if "macro iterate rejected" in r.getMessage()]
-        assert rejected and all("1 point(s) of NumpyNeoHookean failed" in m for m in rejected)
+        assert rejected and all("1 point(s) of ProbedNeoHookean failed" in m for m in rejected)
 
 
 def test_a_model_of_the_wrong_size_or_kind_is_refused():
-    mesh = gel().mesh
+    mesh = demo.small_gel().mesh
     count = gauss_points(mesh).count
     assert count == 8 * mesh.topology.index_map(3).size_local
     with pytest.raises(ValueError, match=f"model.points must be {count}"):
-        MicroscaleStress(mesh, NumpyNeoHookean(count + 1))
+        MicroscaleStress(mesh, demo.NumpyNeoHookean(count + 1))
     with pytest.raises(TypeError, match="MicroscaleModel"):
         MicroscaleStress(mesh, NeoHookean())
 
 
 def test_a_model_answering_in_the_wrong_shape_is_named():
-    class Flat(NumpyNeoHookean):
+    class Flat(demo.NumpyNeoHookean):
         def evaluate(self, F, tangent=False, raise_on_failure=True):
             tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
             return tau, sigma, dtau.reshape(len(F), 9, 9), report
 
-    the_gel = gel()
-    material = MicroscaleStress(the_gel.mesh, Flat(gauss_points(the_gel.mesh).count))
-    problem = HyperelasticProblem(the_gel.mesh, material, *gel_traction(the_gel, 0.5))
+    gel = demo.small_gel()
+    material = MicroscaleStress(gel.mesh, Flat(gauss_points(gel.mesh).count))
+    problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 0.5))
     with pytest.raises(ValueError, match=r"Flat.evaluate returned dτ/dF of shape \(\d+, 9, 9\), expected"):
         material.update()
     problem.destroy()
@@ -177,7 +147,7 @@ def test_gauss_point_keys_do_not_depend_on_the_partition():
     all ranks: what a plug-in model's per-point data can be keyed by."""
     keys, where = {}, {}
     for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
-        mesh = gel(comm).mesh
+        mesh = demo.small_gel(comm).mesh
         points = gauss_points(mesh)
         x = fem.Expression(ufl.SpatialCoordinate(mesh), points.reference).eval(mesh, points.cells).reshape(-1, 3)
         gathered = MPI.COMM_WORLD.allgather((points.keys, x)) if comm is MPI.COMM_WORLD else [(points.keys, x)]

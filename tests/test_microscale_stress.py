@@ -35,7 +35,8 @@ class ProbedNeoHookean(demo.NumpyNeoHookean):
 
     def __init__(self, points, rebases=0, fail_at=None, fail_after=0, reports_failure=True):
         super().__init__(points)
-        self.rebases, self.fail_at, self.fail_after, self.reports_failure = rebases, fail_at, fail_after, reports_failure
+        self.rebases, self.fail_at, self.fail_after = rebases, fail_at, fail_after
+        self.reports_failure = reports_failure
         self.calls = {"evaluate": 0, "commit": 0, "rollback": 0, "rebase": 0}
         self._taken = 0
 

@@ -174,7 +174,8 @@ class MicroscaleStress:
     def _unreported(tau, dtau, failures) -> list[tuple[int, float]]:
         """Points whose τ or dτ/dF is not finite though the model did not list them as
         failed: failed too (a NaN in the residual would else reach SNES unexplained)."""
-        bad = ~(np.isfinite(tau).reshape(len(tau), -1).all(axis=1) & np.isfinite(dtau).reshape(len(dtau), -1).all(axis=1))
+        finite = [np.isfinite(a).reshape(len(a), -1).all(axis=1) for a in (tau, dtau)]
+        bad = ~(finite[0] & finite[1])
         bad[[i for i, _ in failures]] = False
         return [(int(i), float("nan")) for i in np.nonzero(bad)[0]]
 

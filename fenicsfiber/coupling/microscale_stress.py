@@ -150,7 +150,9 @@ class MicroscaleStress:
         self._evaluated(iterations, counts, moved, time.perf_counter() - evaluated)
         self._evaluated_F, self._evaluated_ok = F, not (inadmissible or failed)
         if not self._evaluated_ok:
-            self._rejected(failed)
+            if self.domain.comm.rank == 0:  # why, before SNES reports a non-finite residual
+                _log.warning("macro iterate rejected: %s", self._failure_reason(failed)
+                             if failed else "F non-finite or det F <= 0 at some Gauss point")
             return False
         if moved:
             self.model.rebase()
@@ -193,11 +195,9 @@ class MicroscaleStress:
         """After every evaluation, collectively: the work summed over the ranks, ``_counts``'
         sums, whether it became the step's start, rank 0's seconds in the model."""
 
-    def _rejected(self, failed: int) -> None:
-        """The iterate is rejected (``failed`` points over all ranks, or an inadmissible F)."""
-        if self.domain.comm.rank == 0:  # why, before SNES reports a non-finite residual
-            _log.warning("macro iterate rejected: %s", f"{failed} point(s) of {type(self.model).__name__} failed"
-                         if failed else "F non-finite or det F <= 0 at some Gauss point")
+    def _failure_reason(self, failed: int) -> str:
+        """Why an iterate with ``failed`` (> 0, over all ranks) failed points is rejected."""
+        return f"{failed} point(s) of {type(self.model).__name__} failed"
 
     def _accepted(self, report) -> None:
         """The evaluation's stress and tangent are in the quadrature functions."""

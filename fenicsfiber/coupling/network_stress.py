@@ -37,7 +37,6 @@ _log = logging.getLogger(__name__)
 TIGHTEN_FACTOR = 1e-2
 
 
-
 class NetworkStress(MicroscaleStress):
     """Stress supplier for HyperelasticProblem: one network per Gauss point, assigned by
     ``placement`` ("cell" or "position", ``network_assignment``) from ``library``.
@@ -89,10 +88,8 @@ class NetworkStress(MicroscaleStress):
                        self.evaluations, iterations, seconds, ", the step's start from here on" if moved else "")
         self._linearised_last = counts[0] > 0
 
-    def _rejected(self, failed) -> None:
-        if self.domain.comm.rank == 0:  # why the iterate is about to be rejected
-            _log.warning("macro iterate rejected: %s", f"{failed} network(s) did not converge"
-                         if failed else "F non-finite or det F <= 0 at some Gauss point")
+    def _failure_reason(self, failed) -> str:
+        return f"{failed} network(s) did not converge"
 
     def _accepted(self, report) -> None:
         from fenicsfiber.networks.kernel import MAX_SADDLE_ESCAPES

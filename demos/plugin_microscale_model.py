@@ -12,6 +12,11 @@ the same Newton path and displacement.  Swap in your own law (a fiber network, a
 constitutive model calibrated on your gel) and keep the rest.
 
     .venv/bin/python demos/plugin_microscale_model.py        (or under mpirun)
+
+A scene names the plug-in by this file and ``neo_hookean``, the callable that builds the
+model at a rank's Gauss points (demos/plugin_traction.toml):
+
+    .venv/bin/python -m fenicsfiber run demos/plugin_traction.toml
 """
 
 # mpi4py before dolfinx/petsc4py, or libmpi is not found
@@ -19,7 +24,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from fenicsfiber.coupling import MicroscaleStress, gauss_points
+from fenicsfiber.coupling import GaussPoints, gauss_points, plug_in
 from fenicsfiber.materials import NeoHookean
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
@@ -39,9 +44,10 @@ class NumpyNeoHookean:
     """τ = G(F Fᵀ − I) + λ ln J I, from W = G/2 (I₁ − 3 − 2 ln J) + λ/2 (ln J)², with
     dτ_ij/dF_kl = G(δ_ik F_jl + F_il δ_jk) + λ F⁻¹_lk δ_ij, at ``points`` Gauss points.
 
-    No state: ``commit``, ``rollback`` and ``rebase`` have nothing to do.  ``iterations``
-    in the report is 1 where F moved from the last committed F (the work a stateful model
-    would do there), 0 elsewhere."""
+    Its only state is the committed F, which ``iterations`` in the report compares with:
+    1 where F moved from it (the work a stateful model would do there), 0 elsewhere.
+    ``rollback`` and ``rebase`` have nothing to do; ``committed_fields`` and
+    ``restore_fields`` (a ``RestartableModel``) let checkpoints save and restore it."""
 
     def __init__(self, points: int, G: float = G, nu: float = NU):
         self._points, self.G, self.lame = points, G, 2.0 * G * nu / (1.0 - 2.0 * nu)
@@ -70,12 +76,23 @@ class NumpyNeoHookean:
     def rollback(self):
         pass
 
+    def committed_fields(self):
+        return {"F": (np.full(self.points, 9), self._committed_F.reshape(-1).copy())}
+
+    def restore_fields(self, fields):
+        self._committed_F = self._last_F = np.asarray(fields["F"][1], float).reshape(self.points, 3, 3)
+
     def rebase(self):
         pass
 
     @property
     def rebases_left(self) -> int:
         return 0
+
+
+def neo_hookean(points: GaussPoints, G: float = G, nu: float = NU) -> NumpyNeoHookean:
+    """The model at this rank's Gauss points: what a scene's ``microscale.model`` names."""
+    return NumpyNeoHookean(points.count, G, nu)
 
 
 def small_gel(comm=MPI.COMM_WORLD):
@@ -97,7 +114,7 @@ def solve(material_of, force=0.5, steps=2, snes_rtol=1e-10):
 
 def plugged(mesh):
     """The plug-in: this rank's Gauss points, the model at them, the material."""
-    return MicroscaleStress(mesh, NumpyNeoHookean(gauss_points(mesh).count))
+    return plug_in(mesh, neo_hookean(gauss_points(mesh)))
 
 
 def norm(values):

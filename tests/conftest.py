@@ -65,3 +65,22 @@ def central_difference(model, F, h, output=0):
                 model.rollback()
             fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
     return fd
+
+
+def stop_after(monkeypatch, steps):
+    """Make the next scene runs raise KeyboardInterrupt (Ctrl-C) once ``steps`` load steps
+    converged (after the runner's callback, which checkpoints)."""
+    from fenicsfiber.problem import load_stepping
+    from fenicsfiber.scenes import runner
+
+    solve = load_stepping.solve_load_path
+
+    def interrupted(problem, n, max_cutbacks, on_step, **kwargs):
+        def step(result):
+            on_step(result)
+            if len(kwargs["path"].history) == steps:
+                raise KeyboardInterrupt
+
+        return solve(problem, n, max_cutbacks, step, **kwargs)
+
+    monkeypatch.setattr(runner, "solve_load_path", interrupted)

@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from conftest import REPO
+from conftest import REPO, stop_after
 from fenicsfiber.errors import SceneError
 from fenicsfiber.io.checkpoint import node_keys
-from fenicsfiber.problem import load_stepping
-from fenicsfiber.scenes import load_scene, runner
+from fenicsfiber.scenes import load_scene
 from fenicsfiber.scenes.runner import run_traction
 
 SWEEP = REPO / "demos" / "continuum_sweep.toml"
@@ -22,21 +21,6 @@ COARSE = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "output.pictur
 GROWTH_SMALL = {**COARSE, "geometry.thickness": 5.0, "network.count": 6, "loading.steps": 4}
 COMPARED = ("fa_displacement_mean_um", "fa_principal_stress_gauss_mean_Pa", "top_displacement_max_um",
             "newton_iterations", "load_steps")
-
-
-def stop_after(monkeypatch, steps):
-    """Make the next runs raise KeyboardInterrupt (Ctrl-C) once ``steps`` load steps converged."""
-    solve = load_stepping.solve_load_path
-
-    def interrupted(problem, n, max_cutbacks, on_step, **kwargs):
-        def step(result):
-            on_step(result)  # the runner's callback, which checkpoints
-            if len(kwargs["path"].history) == steps:
-                raise KeyboardInterrupt
-
-        return solve(problem, n, max_cutbacks, step, **kwargs)
-
-    monkeypatch.setattr(runner, "solve_load_path", interrupted)
 
 
 def relative(a, b):

@@ -12,13 +12,16 @@ a point that fails on one rank rejects the iterate on every rank.
 Plugging in another microscale model takes the model and nothing else::
 
     points = gauss_points(domain)             # this rank's owned cells × 8 points
-    material = MicroscaleStress(domain, MyModel(points.count), matrix=None)
+    material = plug_in(domain, MyModel(points.count), matrix=None)
     problem = HyperelasticProblem(domain, material, boundary_conditions)
 
 ``MyModel`` implements ``MicroscaleModel`` (``evaluate``, ``commit``, ``rollback``,
 ``rebase``, ``rebases_left``, ``points``); its points are the owned cells' Gauss points
 in ``points.cells`` order, 8 per cell (``points.keys`` numbers them independently of
-the partition).  ``NetworkStress`` is this class with the fiber networks as the model.
+the partition).  ``plug_in`` gives a ``MicroscaleStress``, or for a ``RestartableModel``
+(``committed_fields``, ``restore_fields`` besides) a ``RestartableMicroscaleStress``,
+whose runs checkpoints can save and resume.  ``NetworkStress`` is the latter with the
+fiber networks as the model.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
-from fenicsfiber.problem.protocols import MicroscaleModel
+from fenicsfiber.problem.protocols import MicroscaleModel, PointFields, RestartableModel
 from fenicsfiber.networks.stress_measures import first_piola
 
 _log = logging.getLogger(__name__)
@@ -251,3 +254,37 @@ class MicroscaleStress:
         """The model's work over all points, evaluations and ranks, that before a restart
         included (collective)."""
         return self.domain.comm.allreduce(self._iterations_before + int(self.point_iterations.sum()), op=MPI.SUM)
+
+
+class RestartableMicroscaleStress(MicroscaleStress):
+    """A ``MicroscaleStress`` of a ``RestartableModel``: a ``RestartableMaterial`` too, so
+    that a checkpoint saves the model's committed state (by ``point_keys``) and the
+    counters of the run so far, and a restart on any rank count continues exactly."""
+
+    def __init__(self, domain, model: RestartableModel, matrix=None):
+        if not isinstance(model, RestartableModel):
+            raise TypeError(f"model must implement fenicsfiber.problem.protocols.RestartableModel "
+                            f"(committed_fields, restore_fields), got {type(model).__name__}")
+        super().__init__(domain, model, matrix)
+
+    def committed_state(self) -> tuple[PointFields, dict]:
+        return self.model.committed_fields(), self._counters()
+
+    def _counters(self) -> dict:
+        """The run's counters so far, summed over the ranks (collective)."""
+        return {"evaluations": self.evaluations, "iterations": self._total_iterations()}
+
+    def restore_committed(self, fields: PointFields, counters: dict) -> None:
+        self.model.restore_fields(fields)
+        self.evaluations = int(counters["evaluations"])
+        # a sum over the ranks: one rank holds it (checkpoints written before this counter
+        # existed have none: counted from the restart)
+        self._iterations_before = int(counters.get("iterations", 0)) if self.domain.comm.rank == 0 else 0
+        self._forget_evaluation()
+
+
+def plug_in(domain, model: MicroscaleModel, matrix=None) -> MicroscaleStress:
+    """The problem's material for ``model`` at ``gauss_points(domain)``: restartable
+    (checkpoints) where the model is a ``RestartableModel``."""
+    kind = RestartableMicroscaleStress if isinstance(model, RestartableModel) else MicroscaleStress
+    return kind(domain, model, matrix)

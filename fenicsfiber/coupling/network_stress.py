@@ -1,6 +1,6 @@
 """Fiber networks at the quadrature points of a DOLFINx problem (kPa, µm).
 
-``MicroscaleStress`` with one network per Gauss point as the model: the network kernel
+``RestartableMicroscaleStress`` with one network per Gauss point as the model: the network kernel
 turns F into τ and dτ/dF (static condensation).  The neo-Hookean matrix term is a UFL
 energy that HyperelasticProblem adds with the scene's volumetric rule (``matrix``); it
 is not part of the quadrature functions.  Beyond a plain microscale model, the networks
@@ -24,7 +24,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from fenicsfiber.coupling.microscale_stress import MicroscaleStress, gauss_points
+from fenicsfiber.coupling.microscale_stress import RestartableMicroscaleStress, gauss_points
 from fenicsfiber.networks.placement import network_assignment
 
 _log = logging.getLogger(__name__)
@@ -37,7 +37,7 @@ _log = logging.getLogger(__name__)
 TIGHTEN_FACTOR = 1e-2
 
 
-class NetworkStress(MicroscaleStress):
+class NetworkStress(RestartableMicroscaleStress):
     """Stress supplier for HyperelasticProblem: one network per Gauss point, assigned by
     ``placement`` ("cell" or "position", ``network_assignment``) from ``library``.
 
@@ -196,23 +196,16 @@ class NetworkStress(MicroscaleStress):
         return self.domain.comm.allreduce(np.array(per_step, np.int64), op=MPI.SUM).tolist()
 
     # --- RestartableMaterial -------------------------------------------------
-    def committed_state(self):
-        comm = self.domain.comm
-        counters = {"regularised": self._over_ranks(self._regularised),
-                    "at_saddle": self._over_ranks(self._at_saddle),
-                    "saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
-                    "evaluations": self.evaluations,
-                    "iterations": self._total_iterations()}
-        return self.model.committed_fields(), counters
+    def _counters(self) -> dict:
+        return {"regularised": self._over_ranks(self._regularised),
+                "at_saddle": self._over_ranks(self._at_saddle),
+                "saddle_escapes": self.domain.comm.allreduce(self._saddle_escapes, op=MPI.SUM),
+                **super()._counters()}
 
     def restore_committed(self, fields, counters) -> None:
-        self.model.restore_fields(fields)
+        super().restore_committed(fields, counters)
         root = self.domain.comm.rank == 0  # the counters are sums over ranks: one rank holds them
         self._regularised = [int(c) if root else 0 for c in counters["regularised"]]
         # checkpoints written before this count existed have none: counted from the restart
         self._at_saddle = [int(c) if root else 0 for c in counters.get("at_saddle", [])]
         self._saddle_escapes = int(counters["saddle_escapes"]) if root else 0
-        self.evaluations = int(counters["evaluations"])
-        # checkpoints written before this counter existed have none: counted from the restart
-        self._iterations_before = int(counters.get("iterations", 0)) if root else 0
-        self._forget_evaluation()

@@ -31,7 +31,9 @@ depend on the iterate sequence, the load-step history within a step, or the rank
 
 A material whose committed state is more than u (networks: node positions, their
 sensitivities, the tether choice) implements ``RestartableMaterial`` too, so that a
-checkpoint can save it and a restart, on any rank count, continue exactly.
+checkpoint can save it and a restart, on any rank count, continue exactly; a
+``MicroscaleModel`` that is a ``RestartableModel`` gets that from ``MicroscaleStress``.
+A quadrature-point material that is not restartable is run without checkpoints.
 """
 
 from __future__ import annotations
@@ -92,6 +94,24 @@ class MicroscaleModel(Protocol):
         whose evaluations always start from the committed state)."""
 
 
+#: A committed state by field: name -> (values per point (points,), flat values).
+PointFields = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+@runtime_checkable
+class RestartableModel(MicroscaleModel, Protocol):
+    """A ``MicroscaleModel`` whose committed state a checkpoint can save, point by point,
+    and a restart (on any rank count) restore: then its ``MicroscaleStress`` is a
+    ``RestartableMaterial`` (``fenicsfiber.coupling.plug_in`` picks the class)."""
+
+    def committed_fields(self) -> PointFields:
+        """The committed state, in point order."""
+
+    def restore_fields(self, fields: PointFields) -> None:
+        """Make ``fields`` (as ``committed_fields`` gives them, in point order) the
+        committed and the trial state."""
+
+
 @runtime_checkable
 class QuadraturePointMaterial(Protocol):
     """Stress at the Gauss points of the owned cells, for HyperelasticProblem."""
@@ -119,10 +139,6 @@ class QuadraturePointMaterial(Protocol):
 
     def solver_summary(self) -> dict:
         """Counts and timings over the committed steps (collective)."""
-
-
-#: A material's committed state by field: name -> (values per point (points,), flat values).
-PointFields = dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 @runtime_checkable

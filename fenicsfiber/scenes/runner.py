@@ -13,6 +13,7 @@ the run is done; ``resume=True`` continues from it.
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import time
 
@@ -25,7 +26,10 @@ from fenicsfiber.io.run_folder import RunFolder, folder_name
 from fenicsfiber.io.tables import write_csv, write_json
 from fenicsfiber.problem.hyperelastic import HyperelasticProblem
 from fenicsfiber.problem.load_stepping import LoadPath, solve_load_path
+from fenicsfiber.problem.protocols import QuadraturePointMaterial, RestartableMaterial
 from fenicsfiber.provenance import run_record
+
+_log = logging.getLogger(__name__)
 
 
 class Progress:
@@ -55,12 +59,31 @@ class Progress:
 
 
 def build_material(scene, domain):
-    """The scene's constitutive model: a UFL continuum energy, or networks at the Gauss points."""
+    """The scene's constitutive model: a UFL continuum energy, networks at the Gauss
+    points, or the scene's plug-in there."""
+    if scene.microscale is not None:
+        from fenicsfiber.scenes.microscale_model import microscale_material
+
+        return microscale_material(scene, domain)
     if scene.fibers is None:
         return scene.material
     from fenicsfiber.scenes.fiber_model import network_material
 
     return network_material(scene, domain)
+
+
+def _restartable(material, checkpoint_every: int, comm) -> bool:
+    """Whether a checkpoint can hold ``material``'s state: not for a quadrature-point
+    material that is no RestartableMaterial (a plug-in model that is no RestartableModel),
+    which a resume would continue with its state lost; said on rank 0 where the scene
+    asks for checkpoints."""
+    if isinstance(material, QuadraturePointMaterial) and not isinstance(material, RestartableMaterial):
+        if checkpoint_every and comm.rank == 0:
+            _log.warning("no checkpoints for this run: its %s is no RestartableMaterial, whose state a checkpoint "
+                         "could save (a plug-in: its model is no RestartableModel, with committed_fields and "
+                         "restore_fields)", type(material).__name__)
+        return False
+    return True
 
 
 def _rank0(comm, action, *args):
@@ -89,7 +112,9 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
     gel = build_gel_mesh(g, comm)
     dirichlet, point_loads = gel_traction(gel, loading.total_force)
     problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh), dirichlet, point_loads, scene.solver)
-    path = checkpoint.load(problem) if resume else LoadPath()
+    restartable = _restartable(problem.material, outputs.checkpoint_every, comm)
+    every = outputs.checkpoint_every if restartable else 0
+    path = checkpoint.load(problem) if resume and restartable else LoadPath()
     resumed_from = path.load
     sampler = writer = None
     if outputs.stress:
@@ -119,7 +144,6 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
                 _, (alpha, delta, direction) = microstructure()
                 writer.write_cell_fields(1.0, {"alpha": alpha, "delta_alpha": delta,
                                                "alignment_direction": direction})
-        every = outputs.checkpoint_every
         if every and len(path.history) % every == 0 and result.load_factor < 1.0 - 1e-12:
             checkpoint.save(problem, path, loading.steps)
 
@@ -177,7 +201,9 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
         micro = (None, None)
         if scene.fibers is not None:
             metrics.update(microstructure()[0])
+        if isinstance(problem.material, QuadraturePointMaterial):
             metrics.update(problem.material.solver_summary())
+        if scene.fibers is not None:
             micro = microstructure()[1][:2]
             networks = tracked.gathered()
         maps = cell_maps(gel, problem.u, None if gauss is None else sampler.cell_average(gauss), *micro)
@@ -277,7 +303,8 @@ def _shear(scene, comm, progress, out) -> dict:
             from fenicsfiber.io.pictures import curve_picture
 
             target = np.array(SHEAR_TARGET).T
-            label = scene.model if scene.fibers is not None else f"{scene.model} ({type(scene.material).__name__})"
+            label = (scene.model if scene.fibers is not None else f"microscale ({scene.microscale.model})"
+                     if scene.microscale is not None else f"{scene.model} ({type(scene.material).__name__})")
             curve_picture({label: (gamma, tau)}, out / "shear_curve.png",
                           "shear strain γ", "shear stress τ (Pa)", "simple shear", {"fibrin target": target})
     return result

@@ -19,7 +19,8 @@ from fenicsfiber.errors import SceneError
 from fenicsfiber.materials.continuum import continuum_material
 from fenicsfiber.mesh.gel import GelGeometry
 from fenicsfiber.problem.hyperelastic import check_locking, default_parameters
-from fenicsfiber.scenes.fiber_model import parse_fiber_sections
+from fenicsfiber.scenes.fiber_model import FIBER_MODELS, parse_fiber_sections
+from fenicsfiber.scenes.microscale_model import parse_microscale_section
 from fenicsfiber.validation import (
     require_bool,
     require_choice,
@@ -27,7 +28,7 @@ from fenicsfiber.validation import (
     require_positive,
 )
 
-MODELS = {"continuum", "growth", "delaunay"}
+MODELS = {"continuum", "growth", "delaunay", "microscale"}
 
 #: Numerical settings a focal-adhesion (traction) scene may leave to a named preset, as
 #: dotted path -> model -> value (a value the scene gives wins; a model a path does not
@@ -79,17 +80,24 @@ PRESETS = {
     # from its second iterate's (a function of u from the third on): at h = 10 µm 0.86
     # (growth) and 0.85 (Delaunay) of "first_iterate"'s network iterations, ū_FA and σ1_FA
     # within 1.5e-5 and 1.7e-5 (Delaunay: 8e-12)
-    "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5},
-                "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3},
+    #
+    # microscale (a plug-in, fenicsfiber.scenes.microscale_model): measured by nobody here,
+    # it gets the continuum's numbers, the smooth case (a model with stress noise, like
+    # growth's, may need a looser snes_rtol: the scene gives it)
+    "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5, "microscale": 5},
+                "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3,
+                                                   "microscale": 1e-4},
                 "network.solver.stress_rtol": {"growth": 1e-4},
-                "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local"},
+                "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local",
+                                    "microscale": "local"},
                 "network.solver.start": {"delaunay": "second_iterate", "growth": "second_iterate"}},
     # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
     # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
-    "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55},
+    "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55, "microscale": 55},
               "solver.petsc_options.snes_rtol": {"growth": 1e-4},
               "network.solver.stress_rtol": {"growth": 1e-6},
-              "geometry.layout": {"continuum": "tensor", "delaunay": "tensor", "growth": "tensor"},
+              "geometry.layout": {"continuum": "tensor", "delaunay": "tensor", "growth": "tensor",
+                                  "microscale": "tensor"},
               "network.solver.start": {"delaunay": "committed", "growth": "committed"}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
@@ -165,13 +173,14 @@ class Scene:
     name: str
     model: str
     geometry: GelGeometry | BlockGeometry
-    material: object
+    material: object  # a continuum energy; for "microscale" the matrix term, or None
     loading: FocalAdhesionLoading | SimpleShearLoading
     solver: dict
     outputs: Outputs
     sweep_thickness: tuple[float, ...] = ()
     fibers: object = None  # FiberParameters for growth/delaunay models
     network: object = None  # NetworkSpec for growth/delaunay models
+    microscale: object = None  # MicroscaleSpec (the plug-in) for model = "microscale"
     preset: str = "default"  # the PRESETS entry that filled in the numerics the scene left out
 
     def with_thickness(self, thickness: float) -> "Scene":
@@ -191,7 +200,7 @@ class Scene:
         # the preset is resolved into loading.steps and solver.petsc_options already: the same
         # numbers reached by another preset (or written out) are the same run
         physics.pop("outputs"), physics.pop("sweep_thickness"), physics.pop("preset")
-        physics["material_type"] = type(self.material).__name__
+        physics["material_type"] = None if self.material is None else type(self.material).__name__
         return physics
 
     @property
@@ -232,8 +241,8 @@ def _build(section: str, cls, values: dict, required=()):
 
 #: The volumetric rule of each model when the scene names none: the continuum as Abaqus
 #: C3D8 selectively reduced; the fiber models' neo-Hookean matrix at all 2×2×2 points,
-#: where the networks sit (as in the paper's FE² elements).
-DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "delaunay": "full"}
+#: where the networks sit (as in the paper's FE² elements), and a plug-in's matrix too.
+DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "delaunay": "full", "microscale": "full"}
 
 
 def _solver(values: dict, model: str, material) -> dict:
@@ -241,9 +250,13 @@ def _solver(values: dict, model: str, material) -> dict:
     unknown = set(values) - allowed
     if unknown:
         raise SceneError(f"solver: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    if material is None and "volumetric_integration" in values:
+        raise SceneError("solver.volumetric_integration: this scene has no [material] (a continuum term) to "
+                         "integrate; the microscale model is evaluated at the 2×2×2 Gauss points")
     solver = {"volumetric_integration": values.get("volumetric_integration", DEFAULT_VOLUMETRIC_INTEGRATION[model])}
     require_choice("solver.volumetric_integration", solver["volumetric_integration"], {"full", "reduced"})
-    check_locking(solver["volumetric_integration"], material.nu)
+    if material is not None:
+        check_locking(solver["volumetric_integration"], material.nu)
     # a converged state with an indefinite tangent is refused (HyperelasticProblem): off only
     # to save the extra LDLᵀ factorisation per load step on large, iteratively solved gels
     solver["reject_saddles"] = require_bool("solver.reject_saddles",
@@ -255,9 +268,10 @@ def _solver(values: dict, model: str, material) -> dict:
     return solver
 
 
-def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
+def parse_scene(raw: dict, overrides: dict | None = None, base: str | Path = ".") -> Scene:
     """Validate a scene given as a dict (as read from TOML); ``overrides`` maps dotted
-    keys (``"geometry.fine_size"``) to values replacing the file's."""
+    keys (``"geometry.fine_size"``) to values replacing the file's; ``base`` is the
+    folder that file names (``microscale.model``) are relative to."""
     raw = copy.deepcopy(raw)
     for dotted, value in (overrides or {}).items():
         table, leaf, blocked = _holding_table(raw, dotted)
@@ -266,7 +280,7 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
         table[leaf] = value
 
     top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep",
-                   "fibers", "network", "preset"}
+                   "fibers", "network", "microscale", "preset"}
     unknown = set(raw) - top_allowed
     if unknown:
         raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
@@ -288,18 +302,10 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     loading = _build("loading", loading_cls, loading_raw, REQUIRED["loading"][loading_type])
     geometry = _build("geometry", geometry_cls, geometry_raw, REQUIRED["geometry"][loading_type])
 
-    material_raw = _table(raw, "material")
-    material_type = material_raw.pop("type", None)
-    if material_type is None:
-        raise SceneError("missing field material.type")
-    if model != "continuum" and material_type != "neo_hookean":
-        raise SceneError(f"material.type must be 'neo_hookean' (the matrix term) for model {model!r}")
-    material = continuum_material(material_type, **material_raw)
-    missing = [f.name for f in dataclasses.fields(material) if f.name not in material_raw]
-    if missing:
-        raise SceneError(f"missing field(s) {', '.join(f'material.{m}' for m in missing)} for type "
-                         f"{material_type!r} (no default: physics is never guessed)")
+    # a plug-in may have no continuum term besides its own stress
+    material = None if model == "microscale" and "material" not in raw else _material(_table(raw, "material"), model)
     fibers, network = parse_fiber_sections(model, raw)
+    microscale = parse_microscale_section(model, raw, Path(base))
 
     outputs = _build("output", Outputs, _table(raw, "output", required=False))
     sweep_raw = _table(raw, "sweep", required=False)
@@ -316,8 +322,22 @@ def parse_scene(raw: dict, overrides: dict | None = None) -> Scene:
     return Scene(
         name=raw["name"], model=model, geometry=geometry, material=material, loading=loading,
         solver=_solver(_table(raw, "solver", required=False), model, material), outputs=outputs,
-        sweep_thickness=sweep, fibers=fibers, network=network, preset=preset,
+        sweep_thickness=sweep, fibers=fibers, network=network, microscale=microscale, preset=preset,
     )
+
+
+def _material(material_raw: dict, model: str):
+    material_type = material_raw.pop("type", None)
+    if material_type is None:
+        raise SceneError("missing field material.type")
+    if model in FIBER_MODELS and material_type != "neo_hookean":
+        raise SceneError(f"material.type must be 'neo_hookean' (the matrix term) for model {model!r}")
+    material = continuum_material(material_type, **material_raw)
+    missing = [f.name for f in dataclasses.fields(material) if f.name not in material_raw]
+    if missing:
+        raise SceneError(f"missing field(s) {', '.join(f'material.{m}' for m in missing)} for type "
+                         f"{material_type!r} (no default: physics is never guessed)")
+    return material
 
 
 def _fill_in_preset(raw: dict, model: str, preset: str) -> None:
@@ -358,4 +378,4 @@ def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
         raise SceneError(f"scene file {path} is not UTF-8 text (a TOML scene is)") from None
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"{path}: not valid TOML: {err}") from None
-    return parse_scene(raw, overrides)
+    return parse_scene(raw, overrides, base=path.parent)

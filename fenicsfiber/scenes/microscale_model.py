@@ -1,0 +1,141 @@
+"""Scenes with a microscale model of the user's own: ``model = "microscale"``.
+
+::
+
+    model = "microscale"
+
+    [microscale]
+    model = "my_model.py:make_model"   # a Python file (relative to the scene file's folder)
+                                       # and the callable in it that builds the model
+    [microscale.parameters]            # keyword arguments of that callable (optional)
+    G = 0.01                           # kPa
+
+``make_model(points, **parameters)`` gets this rank's Gauss points
+(``fenicsfiber.coupling.GaussPoints``: ``count``, ``keys``, ``cells``) and returns a
+``fenicsfiber.problem.protocols.MicroscaleModel`` at ``points.count`` points (stress in
+kPa).  ``[material]`` is optional: a continuum energy of any type that the problem adds
+at the macro scale (the matrix), with the scene's volumetric rule.
+
+The file is read once, when the scene is: its bytes are what runs and what the scene's
+fingerprint holds, so a saved run is reused only with the same plug-in source (files it
+imports are not covered: keep a plug-in in one file, or change its parameters).  Its
+callable and parameters are checked then, before anything is built.  A model that is a
+``RestartableModel`` is checkpointed like the networks; any other runs without
+checkpoints (the runner says so).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import inspect
+import sys
+import types
+from pathlib import Path
+
+from fenicsfiber.errors import SceneError
+
+#: Plug-in modules already run, by (resolved path, source digest): a sweep or a second
+#: parse of one scene runs the file once.
+_MODULES: dict[tuple[str, str], types.ModuleType] = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class MicroscaleSpec:
+    """The ``[microscale]`` section, resolved: ``model`` as the scene names it, ``path``
+    the file it names, ``source_digest`` a sha256 of that file's bytes as read."""
+
+    model: str
+    path: str
+    source_digest: str
+    parameters: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def callable_name(self) -> str:
+        return self.model.rpartition(":")[2]
+
+    def factory(self):
+        """The callable that builds the model (from the source the digest is of)."""
+        return getattr(_MODULES[(self.path, self.source_digest)], self.callable_name)
+
+    def build(self, points):
+        """The model at this rank's Gauss points ``points``; SceneError (naming the
+        section) where the callable fails or returns something else than a model."""
+        from fenicsfiber.problem.protocols import MicroscaleModel
+
+        try:
+            model = self.factory()(points, **self.parameters)
+        except Exception as err:  # the plug-in's own checks of its parameters, say
+            raise SceneError(f"microscale.model: {self.model}(…) raised {type(err).__name__}: {err}") from err
+        if not isinstance(model, MicroscaleModel):
+            missing = [name for name in ("points", "evaluate", "commit", "rollback", "rebase", "rebases_left")
+                       if not hasattr(model, name)]  # only to word the error
+            raise SceneError(f"microscale.model: {self.model} returned an object of type {type(model).__name__!r}, "
+                             f"which is no MicroscaleModel (missing: {', '.join(missing)})")
+        if model.points != points.count:
+            raise SceneError(f"microscale.model: {self.model} returned a model at {model.points} points; this "
+                             f"rank has {points.count} (points.count)")
+        return model
+
+
+def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpec | None:
+    """The scene's ``[microscale]`` (file names relative to ``base``, the scene file's
+    folder), loaded and checked; None for the other models."""
+    if model != "microscale":
+        if "microscale" in raw:
+            raise SceneError("[microscale] is only for model = 'microscale'")
+        return None
+    section = raw.get("microscale")
+    if not isinstance(section, dict):
+        raise SceneError("missing section [microscale] (model = \"file.py:callable\") for model 'microscale'")
+    unknown = set(section) - {"model", "parameters"}
+    if unknown:
+        raise SceneError(f"microscale: unknown key(s) {sorted(unknown)}; allowed: ['model', 'parameters']")
+    named, parameters = section.get("model"), section.get("parameters", {})
+    if not isinstance(named, str) or named.count(":") != 1 or not all(named.split(":")):
+        raise SceneError(f"microscale.model must be \"file.py:callable\" (a Python file relative to the scene "
+                         f"file's folder, the callable in it that builds the model), got {named!r}")
+    if not isinstance(parameters, dict):
+        raise SceneError("microscale.parameters must be a table of the callable's keyword arguments")
+    file, name = named.split(":")
+    path = (base / file).resolve()
+    try:
+        source = path.read_bytes()
+    except OSError as err:
+        raise SceneError(f"microscale.model: cannot read {path} (relative to the scene file's folder "
+                         f"{base}): {err.strerror or err}") from None
+    digest = hashlib.sha256(source).hexdigest()[:16]
+    factory = getattr(_module(path, source, digest), name, None)
+    if not callable(factory):
+        raise SceneError(f"microscale.model: {file} has no callable {name!r}")
+    try:
+        inspect.signature(factory).bind(None, **parameters)
+    except TypeError as err:
+        raise SceneError(f"microscale.parameters: {err} ({name}{inspect.signature(factory)} takes the Gauss "
+                         "points, then these)") from None
+    except ValueError:  # a callable without a signature (a builtin): nothing to check
+        pass
+    return MicroscaleSpec(model=named, path=str(path), source_digest=digest, parameters=dict(parameters))
+
+
+def _module(path: Path, source: bytes, digest: str) -> types.ModuleType:
+    """The plug-in file run as a module, once per source."""
+    key = (str(path), digest)
+    if key not in _MODULES:
+        module = types.ModuleType(f"fenicsfiber_plugin_{digest}")
+        module.__file__ = str(path)
+        sys.modules[module.__name__] = module  # dataclasses and pickling look their module up
+        try:
+            exec(compile(source, str(path), "exec"), module.__dict__)
+        except Exception as err:
+            del sys.modules[module.__name__]
+            raise SceneError(f"microscale.model: running {path} failed: {type(err).__name__}: {err}") from err
+        _MODULES[key] = module
+    return _MODULES[key]
+
+
+def microscale_material(scene, domain):
+    """The scene's plug-in at the Gauss points of ``domain``, its ``[material]`` the matrix."""
+    from fenicsfiber.coupling import gauss_points, plug_in
+
+    return plug_in(domain, scene.microscale.build(gauss_points(domain)), matrix=scene.material)

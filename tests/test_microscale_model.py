@@ -1,0 +1,241 @@
+"""Scenes with a plug-in microscale model (``model = "microscale"``,
+fenicsfiber.scenes.microscale_model).
+
+The plug-in is the demo's numpy neo-Hookean law (demos/plugin_microscale_model.py), as
+demos/plugin_traction.toml names it.  Its twins are the continuum scene with the UFL
+``NeoHookean`` at the same full 2×2×2 rule (the same law: the same Newton path, the same
+answer) and the analytic simple-shear stress G γ."""
+
+import json
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+from conftest import REPO, clean_env, stop_after
+from mpi4py import MPI
+
+from fenicsfiber.errors import SceneError
+from fenicsfiber.scenes import load_scene, parse_scene
+from fenicsfiber.scenes.runner import run_scene, run_traction
+
+PLUGIN = REPO / "demos" / "plugin_traction.toml"
+DEMOS = REPO / "demos"
+#: the coarse gel, few steps, no files but the metrics
+FAST = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 3, "output.xdmf": False,
+        "output.pictures": False}
+COMPARED = ("fa_displacement_mean_um", "fa_principal_stress_gauss_mean_Pa", "top_displacement_max_um",
+            "depth_u_above_threshold_um")
+#: a MicroscaleModel that is no RestartableModel: the demo's law behind a class without
+#: committed_fields / restore_fields
+FORGETFUL = f"""
+import sys
+sys.path.insert(0, {str(DEMOS)!r})
+from plugin_microscale_model import NumpyNeoHookean
+
+
+class Forgetful:
+    rebases_left = 0
+
+    def __init__(self, points, G, nu):
+        self._law = NumpyNeoHookean(points.count, G, nu)
+
+    @property
+    def points(self):
+        return self._law.points
+
+    def evaluate(self, F, tangent=False, raise_on_failure=True):
+        return self._law.evaluate(F, tangent, raise_on_failure)
+
+    def commit(self):
+        self._law.commit()
+
+    def rollback(self):
+        pass
+
+    def rebase(self):
+        pass
+
+
+def not_a_model(points):
+    return object()
+
+
+def too_few(points, G=0.26, nu=0.3):
+    return Forgetful(type(points)(points.reference, points.cells[:0], points.original[:0], points.keys[:0]), G, nu)
+
+
+def refuses(points, G):
+    raise ValueError(f"G must be > 0 kPa, got {{G}}")
+"""
+
+
+def raw(path=PLUGIN):
+    return tomllib.loads(path.read_text())
+
+
+def twin():
+    """The continuum scene with the UFL neo-Hookean law the plug-in computes in numpy."""
+    scene = raw()
+    del scene["microscale"], scene["sweep"]
+    scene.update(name="twin", model="continuum", material={"type": "neo_hookean", "G": 0.26, "nu": 0.3},
+                 solver={"volumetric_integration": "full"})
+    return scene
+
+
+@pytest.mark.parametrize("matrix_G", [None, 0.06])
+def test_plugin_scene_is_its_continuum_twin(shared_tmp, matrix_G):
+    """The plug-in alone, and the plug-in (G 0.2) plus a neo-Hookean [material] matrix (G
+    0.06, the same ν: the laws add), against the UFL law of G 0.26 at the same rule."""
+    overrides = {**FAST, "output.directory": str(shared_tmp)}
+    plugin = raw()
+    if matrix_G is not None:
+        plugin["microscale"]["parameters"]["G"] = 0.26 - matrix_G
+        plugin["material"] = {"type": "neo_hookean", "G": matrix_G, "nu": 0.3}
+    scene = parse_scene(plugin, overrides, base=DEMOS)
+    assert (scene.solver["volumetric_integration"], scene.loading.steps) == ("full", 3)
+    ours = run_traction(scene, progress=False)
+    theirs = run_traction(parse_scene(twin(), overrides), progress=False)
+    assert ours["newton_iterations"] == theirs["newton_iterations"]
+    for key in COMPARED:
+        assert abs(ours[key] - theirs[key]) <= 1e-10 * abs(theirs[key]), key
+    # the plug-in's own accounting: one evaluation per Newton residual at least
+    assert ours["microscale_evaluations"] >= ours["newton_iterations"] and ours["microscale_points_imbalance"] >= 1
+
+
+def test_plugin_shear_is_the_analytic_neo_hookean(shared_tmp):
+    scene = raw()
+    scene.pop("sweep"), scene.pop("geometry")
+    scene.update(name="plugin_shear", geometry={"size": 1.0, "cells": 2},
+                 loading={"type": "simple_shear", "max_shear_strain": 0.5, "steps": 5},
+                 output={"directory": str(shared_tmp), "pictures": False})
+    result = run_scene(parse_scene(scene, base=DEMOS), progress=False)
+    gamma, tau = np.array(result["shear_strain"]), np.array(result["shear_stress_Pa"])
+    # homogeneous simple shear of a neo-Hookean solid: J = 1, τ = G γ
+    assert np.allclose(tau, 0.26 * gamma * 1e3, rtol=1e-9, atol=1e-9)
+    if MPI.COMM_WORLD.rank == 0:
+        assert (shared_tmp / "plugin_shear" / "shear_curve.csv").exists()
+
+
+def test_the_plugin_source_and_parameters_are_in_the_fingerprint(tmp_path):
+    plugin = tmp_path / "plugin_microscale_model.py"
+    plugin.write_bytes((DEMOS / "plugin_microscale_model.py").read_bytes())
+    first = parse_scene(raw(), base=tmp_path)
+    assert first.microscale.path == str(plugin) and first.fingerprint == parse_scene(raw(), base=tmp_path).fingerprint
+    assert first.physics()["microscale"]["parameters"] == {"G": 0.26, "nu": 0.3}
+    softer = raw()
+    softer["microscale"]["parameters"]["G"] = 0.2
+    assert parse_scene(softer, base=tmp_path).fingerprint != first.fingerprint
+    plugin.write_text(plugin.read_text() + "\n# an edit\n")
+    edited = parse_scene(raw(), base=tmp_path)
+    assert edited.microscale.source_digest != first.microscale.source_digest
+    assert edited.fingerprint != first.fingerprint
+
+
+@pytest.mark.parametrize("section, match", [
+    (None, r"missing section \[microscale\]"),
+    ({"model": "plugin_microscale_model.py"}, "microscale.model must be \"file.py:callable\""),
+    ({"model": "plugin_microscale_model.py:neo_hookean", "seed": 1}, r"microscale: unknown key\(s\) \['seed'\]"),
+    ({"model": "absent.py:model"}, "microscale.model: cannot read .*absent.py"),
+    ({"model": "plugin_microscale_model.py:absent"}, "has no callable 'absent'"),
+    ({"model": "plugin_microscale_model.py:neo_hookean", "parameters": {"E": 1.0}},
+     "microscale.parameters: .*'E'"),
+    ({"model": "plugin_microscale_model.py:neo_hookean", "parameters": 3}, "microscale.parameters must be a table"),
+    ({"model": "broken.py:model"}, "microscale.model: running .*broken.py failed: ZeroDivisionError"),
+])
+def test_a_bad_microscale_section_names_the_field(tmp_path, section, match):
+    (tmp_path / "broken.py").write_text("1 / 0\n")
+    (tmp_path / "plugin_microscale_model.py").write_bytes((DEMOS / "plugin_microscale_model.py").read_bytes())
+    scene = raw()
+    if section is None:
+        del scene["microscale"]
+    else:
+        scene["microscale"] = section
+    with pytest.raises(SceneError, match=match):
+        parse_scene(scene, base=tmp_path)
+
+
+def test_only_a_microscale_scene_takes_the_section_and_volumetric_rule_needs_a_matrix():
+    continuum = tomllib.loads((DEMOS / "continuum_sweep.toml").read_text())
+    continuum["microscale"] = raw()["microscale"]
+    with pytest.raises(SceneError, match=r"\[microscale\] is only for model = 'microscale'"):
+        parse_scene(continuum)
+    with pytest.raises(SceneError, match="solver.volumetric_integration: this scene has no \\[material\\]"):
+        load_scene(PLUGIN, {"solver.volumetric_integration": "reduced"})
+    # with a matrix it is the matrix's rule, and full integration of ν ≥ 0.499 is refused (locking)
+    with_matrix = raw()
+    with_matrix["material"] = {"type": "neo_hookean", "G": 0.01, "nu": 0.4999}
+    with pytest.raises(SceneError, match="locks"):
+        parse_scene(with_matrix, base=DEMOS)
+
+
+@pytest.mark.parametrize("callable_, match", [
+    ("not_a_model", "returned an object of type 'object', which is no MicroscaleModel"),
+    ("too_few", "returned a model at 0 points"),
+    ("refuses", r"refuses\(…\) raised ValueError: G must be > 0 kPa, got -1"),
+])
+def test_a_plugin_that_builds_no_model_is_refused_by_name(tmp_path, callable_, match):
+    (tmp_path / "forgetful.py").write_text(FORGETFUL)
+    scene = {"name": "bad", "model": "microscale", "microscale": {"model": f"forgetful.py:{callable_}"},
+             "geometry": {"size": 1.0, "cells": 2}, "loading": {"type": "simple_shear", "max_shear_strain": 0.1},
+             "output": {"metrics": False, "pictures": False}}
+    if callable_ == "refuses":
+        scene["microscale"]["parameters"] = {"G": -1.0}
+    with pytest.raises(SceneError, match=match):
+        run_scene(parse_scene(scene, base=tmp_path), progress=False)
+
+
+def test_a_restartable_plugin_resumes_exactly(shared_tmp, monkeypatch):
+    scene = load_scene(PLUGIN, {**FAST, "loading.steps": 4, "output.checkpoint_every": 1,
+                                "output.directory": str(shared_tmp)})
+    reference = run_traction(scene, progress=False)
+    stop_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_traction(scene, progress=False)
+    assert MPI.COMM_WORLD.bcast((shared_tmp / "plugin_h10.checkpoint" / "points.0.npz").exists())
+    monkeypatch.undo()
+    resumed = run_traction(scene, progress=False, resume=True)
+    assert resumed["resumed_from_load_factor"] == 0.5
+    for key in (*COMPARED, "newton_iterations", "microscale_evaluations", "microscale_iterations"):
+        assert abs(resumed[key] - reference[key]) <= 1e-12 * abs(reference[key]), key
+
+
+def test_a_plugin_without_restart_runs_without_checkpoints_and_says_so(shared_tmp, monkeypatch, caplog):
+    if MPI.COMM_WORLD.rank == 0:
+        (shared_tmp / "forgetful.py").write_text(FORGETFUL)
+    MPI.COMM_WORLD.barrier()
+    plugin = raw()
+    plugin["microscale"]["model"] = "forgetful.py:Forgetful"
+    scene = parse_scene(plugin, {**FAST, "loading.steps": 4, "output.checkpoint_every": 1,
+                                 "output.directory": str(shared_tmp)}, base=shared_tmp)
+    reference = run_traction(scene, progress=False)
+    if MPI.COMM_WORLD.rank == 0:
+        assert "no checkpoints for this run: its MicroscaleStress is no RestartableMaterial" in caplog.text
+    stop_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_traction(scene, progress=False)
+    assert not MPI.COMM_WORLD.bcast((shared_tmp / "plugin_h10.checkpoint").exists())
+    monkeypatch.undo()
+    resumed = run_traction(scene, progress=False, resume=True)  # from the start: nothing to resume
+    assert resumed["resumed_from_load_factor"] == 0
+    for key in (*COMPARED, "newton_iterations"):
+        assert abs(resumed[key] - reference[key]) <= 1e-12 * abs(reference[key]), key
+
+
+def test_cli_sweeps_the_demo_scene_from_another_folder(tmp_path):
+    """The plug-in file is found beside the scene, not in the working folder; a bad one
+    ends the command with the scene error's exit code, naming the field."""
+    if MPI.COMM_WORLD.rank != 0:
+        pytest.skip("starts its own run from rank 0")
+    sets = [item for key, value in FAST.items() for item in ("--set", f"{key}={str(value).lower()}")]
+    done = subprocess.run([sys.executable, "-m", "fenicsfiber", "sweep", str(PLUGIN), "--quiet", "--thickness", "10",
+                           "30", *sets], capture_output=True, text=True, timeout=600, cwd=tmp_path, env=clean_env())
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "results" / "plugin_sweep" / "sweep.json").read_text())["runs"]
+    # a thicker gel is softer
+    assert rows[1]["fa_displacement_mean_um"] > rows[0]["fa_displacement_mean_um"] > 0
+    done = subprocess.run([sys.executable, "-m", "fenicsfiber", "run", str(PLUGIN), "--set",
+                           "microscale.model='absent.py:f'"], capture_output=True, text=True, timeout=600,
+                          cwd=tmp_path, env=clean_env())
+    assert done.returncode == 2 and "microscale.model: cannot read" in done.stderr

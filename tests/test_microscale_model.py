@@ -63,7 +63,7 @@ def not_a_model(points):
 
 
 def too_few(points, G=0.26, nu=0.3):
-    return Forgetful(type(points)(points.reference, points.cells[:0], points.original[:0], points.keys[:0]), G, nu)
+    return NumpyNeoHookean(points.count - 1, G, nu)
 
 
 def refuses(points, G):
@@ -172,7 +172,7 @@ def test_only_a_microscale_scene_takes_the_section_and_volumetric_rule_needs_a_m
 
 @pytest.mark.parametrize("callable_, match", [
     ("not_a_model", "returned an object of type 'object', which is no MicroscaleModel"),
-    ("too_few", "returned a model at 0 points"),
+    ("too_few", r"returned a model at (\d+) points; this rank has \d+"),
     ("refuses", r"refuses\(…\) raised ValueError: G must be > 0 kPa, got -1"),
 ])
 def test_a_plugin_that_builds_no_model_is_refused_by_name(tmp_path, callable_, match):

@@ -150,7 +150,11 @@ def test_gauss_point_keys_do_not_depend_on_the_partition():
     for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
         mesh = demo.small_gel(comm).mesh
         points = gauss_points(mesh)
-        x = fem.Expression(ufl.SpatialCoordinate(mesh), points.reference).eval(mesh, points.cells).reshape(-1, 3)
+        x = points.positions
+        # the 2×2×2 points are symmetric about each cell's centre: the mean of the 8 is the
+        # mean of the cell's 8 nodes (each trilinear shape function averages 1/8 over them)
+        nodes = mesh.geometry.x[mesh.geometry.dofmaps[0][points.cells]]
+        assert np.allclose(x.reshape(-1, 8, 3).mean(axis=1), nodes.mean(axis=1), rtol=0, atol=1e-12)
         gathered = MPI.COMM_WORLD.allgather((points.keys, x)) if comm is MPI.COMM_WORLD else [(points.keys, x)]
         keys[comm.size] = np.concatenate([k for k, _ in gathered])
         where[comm.size] = np.concatenate([p for _, p in gathered])

@@ -47,13 +47,16 @@ _log = logging.getLogger(__name__)
 @dataclasses.dataclass(frozen=True)
 class GaussPoints:
     """This rank's quadrature points: ``reference`` (8, 3) on the reference hexahedron,
-    the owned ``cells``, their ``original`` (input-mesh) indices and one partition-
-    independent int64 key per point (cell original index × 8 + point index)."""
+    the owned ``cells``, their ``original`` (input-mesh) indices, one partition-
+    independent int64 key per point (cell original index × 8 + point index) and the
+    points' ``positions`` (points, 3) in the reference configuration (µm), in that order:
+    what a model with properties that vary in space reads."""
 
     reference: np.ndarray
     cells: np.ndarray
     original: np.ndarray
     keys: np.ndarray
+    positions: np.ndarray
 
     @property
     def count(self) -> int:
@@ -66,7 +69,8 @@ def gauss_points(domain) -> GaussPoints:
     cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
     original = np.asarray(domain.topology.original_cell_index, np.int64)[cells]
     keys = (original[:, None] * len(reference) + np.arange(len(reference))).ravel()
-    return GaussPoints(reference, cells, original, keys)
+    positions = fem.Expression(ufl.SpatialCoordinate(domain), reference).eval(domain, cells).reshape(-1, 3)
+    return GaussPoints(reference, cells, original, keys, positions)
 
 
 class MicroscaleStress:

@@ -20,8 +20,6 @@ import dataclasses
 import logging
 
 import numpy as np
-import ufl
-from dolfinx import fem
 from mpi4py import MPI
 
 from fenicsfiber.coupling.microscale_stress import RestartableMicroscaleStress, gauss_points
@@ -51,10 +49,7 @@ class NetworkStress(RestartableMicroscaleStress):
 
         layout = gauss_points(domain)
         npts = len(layout.reference)
-        where = None  # the Gauss points' positions, for the "position" rule only
-        if placement == "position":
-            where = fem.Expression(ufl.SpatialCoordinate(domain), layout.reference).eval(domain, layout.cells)
-        ids = network_assignment(placement, layout.original, npts, len(library.networks), seed, where)
+        ids = network_assignment(placement, layout.original, npts, len(library.networks), seed, layout.positions)
         super().__init__(domain, NetworkModel(library, fibers, ids, options), matrix)
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
         self._at_saddle = []  # per committed step: networks the saddle escapes left at a saddle

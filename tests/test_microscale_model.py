@@ -4,8 +4,10 @@ fenicsfiber.scenes.microscale_model).
 The plug-in is the demo's numpy neo-Hookean law (demos/plugin_microscale_model.py), as
 demos/plugin_traction.toml names it.  Its twins are the continuum scene with the UFL
 ``NeoHookean`` at the same full 2×2×2 rule (the same law: the same Newton path, the same
-answer) and the analytic simple-shear stress G γ."""
+answer) and the analytic simple-shear stress G γ.  tests/microscale_plugins.py holds the
+plug-ins behind other contracts: no restart, a state that changes the stress, no model."""
 
+import datetime
 import json
 import subprocess
 import sys
@@ -27,48 +29,8 @@ FAST = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps":
         "output.pictures": False}
 COMPARED = ("fa_displacement_mean_um", "fa_principal_stress_gauss_mean_Pa", "top_displacement_max_um",
             "depth_u_above_threshold_um")
-#: a MicroscaleModel that is no RestartableModel: the demo's law behind a class without
-#: committed_fields / restore_fields
-FORGETFUL = f"""
-import sys
-sys.path.insert(0, {str(DEMOS)!r})
-from plugin_microscale_model import NumpyNeoHookean
-
-
-class Forgetful:
-    rebases_left = 0
-
-    def __init__(self, points, G, nu):
-        self._law = NumpyNeoHookean(points.count, G, nu)
-
-    @property
-    def points(self):
-        return self._law.points
-
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
-        return self._law.evaluate(F, tangent, raise_on_failure)
-
-    def commit(self):
-        self._law.commit()
-
-    def rollback(self):
-        pass
-
-    def rebase(self):
-        pass
-
-
-def not_a_model(points):
-    return object()
-
-
-def too_few(points, G=0.26, nu=0.3):
-    return NumpyNeoHookean(points.count - 1, G, nu)
-
-
-def refuses(points, G):
-    raise ValueError(f"G must be > 0 kPa, got {{G}}")
-"""
+#: the tests' plug-ins (Forgetful, Softening, and some that build no model)
+PLUGINS = REPO / "tests"
 
 
 def raw(path=PLUGIN):
@@ -142,6 +104,8 @@ def test_the_plugin_source_and_parameters_are_in_the_fingerprint(tmp_path):
     ({"model": "plugin_microscale_model.py:neo_hookean", "parameters": {"E": 1.0}},
      "microscale.parameters: .*'E'"),
     ({"model": "plugin_microscale_model.py:neo_hookean", "parameters": 3}, "microscale.parameters must be a table"),
+    ({"model": "plugin_microscale_model.py:neo_hookean", "parameters": {"G": datetime.date(2026, 12, 21)}},
+     "microscale.parameters.G must be a number, string, boolean"),
     ({"model": "broken.py:model"}, "microscale.model: running .*broken.py failed: ZeroDivisionError"),
 ])
 def test_a_bad_microscale_section_names_the_field(tmp_path, section, match):
@@ -175,21 +139,36 @@ def test_only_a_microscale_scene_takes_the_section_and_volumetric_rule_needs_a_m
     ("too_few", r"returned a model at (\d+) points; this rank has \d+"),
     ("refuses", r"refuses\(…\) raised ValueError: G must be > 0 kPa, got -1"),
 ])
-def test_a_plugin_that_builds_no_model_is_refused_by_name(tmp_path, callable_, match):
-    (tmp_path / "forgetful.py").write_text(FORGETFUL)
-    scene = {"name": "bad", "model": "microscale", "microscale": {"model": f"forgetful.py:{callable_}"},
+def test_a_plugin_that_builds_no_model_is_refused_by_name(callable_, match):
+    scene = {"name": "bad", "model": "microscale", "microscale": {"model": f"microscale_plugins.py:{callable_}"},
              "geometry": {"size": 1.0, "cells": 2}, "loading": {"type": "simple_shear", "max_shear_strain": 0.1},
              "output": {"metrics": False, "pictures": False}}
     if callable_ == "refuses":
         scene["microscale"]["parameters"] = {"G": -1.0}
     with pytest.raises(SceneError, match=match):
-        run_scene(parse_scene(scene, base=tmp_path), progress=False)
+        run_scene(parse_scene(scene, base=PLUGINS), progress=False)
 
 
-def test_a_restartable_plugin_resumes_exactly(shared_tmp, monkeypatch):
-    scene = load_scene(PLUGIN, {**FAST, "loading.steps": 4, "output.checkpoint_every": 1,
-                                "output.directory": str(shared_tmp)})
+def plugin_scene(shared_tmp, model=None, parameters=None):
+    """The demo scene on the coarse gel in 4 steps, a checkpoint after each, with another
+    plug-in (from tests/microscale_plugins.py) if ``model`` is given."""
+    plugin = raw()
+    if model is not None:
+        plugin["microscale"] = {"model": f"microscale_plugins.py:{model}",
+                                "parameters": {**plugin["microscale"]["parameters"], **(parameters or {})}}
+    return parse_scene(plugin, {**FAST, "loading.steps": 4, "output.checkpoint_every": 1,
+                                "output.directory": str(shared_tmp)}, base=DEMOS if model is None else PLUGINS)
+
+
+@pytest.mark.parametrize("model", [None, "Softening"])
+def test_a_restartable_plugin_resumes_exactly(shared_tmp, monkeypatch, model):
+    """The demo's model (its state: the committed F) and one whose state changes the
+    stress (Softening: without its restored I₁max the resumed run would be stiffer)."""
+    scene = plugin_scene(shared_tmp, model, {"a": 2.0} if model else None)
     reference = run_traction(scene, progress=False)
+    if model is not None:  # the state matters: softer than the same law without it
+        plain = run_traction(plugin_scene(shared_tmp, model, {"a": 0.0}), progress=False)
+        assert reference["fa_displacement_mean_um"] > 1.05 * plain["fa_displacement_mean_um"]
     stop_after(monkeypatch, 2)
     with pytest.raises(KeyboardInterrupt):
         run_traction(scene, progress=False)
@@ -202,13 +181,7 @@ def test_a_restartable_plugin_resumes_exactly(shared_tmp, monkeypatch):
 
 
 def test_a_plugin_without_restart_runs_without_checkpoints_and_says_so(shared_tmp, monkeypatch, caplog):
-    if MPI.COMM_WORLD.rank == 0:
-        (shared_tmp / "forgetful.py").write_text(FORGETFUL)
-    MPI.COMM_WORLD.barrier()
-    plugin = raw()
-    plugin["microscale"]["model"] = "forgetful.py:Forgetful"
-    scene = parse_scene(plugin, {**FAST, "loading.steps": 4, "output.checkpoint_every": 1,
-                                 "output.directory": str(shared_tmp)}, base=shared_tmp)
+    scene = plugin_scene(shared_tmp, "Forgetful")
     reference = run_traction(scene, progress=False)
     if MPI.COMM_WORLD.rank == 0:
         assert "no checkpoints for this run: its MicroscaleStress is no RestartableMaterial" in caplog.text

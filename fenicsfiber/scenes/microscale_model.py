@@ -11,7 +11,7 @@
     G = 0.01                           # kPa
 
 ``make_model(points, **parameters)`` gets this rank's Gauss points
-(``fenicsfiber.coupling.GaussPoints``: ``count``, ``keys``, ``cells``) and returns a
+(``fenicsfiber.coupling.GaussPoints``: ``count``, ``keys``, ``cells``, ``positions``) and returns a
 ``fenicsfiber.problem.protocols.MicroscaleModel`` at ``points.count`` points (stress in
 kPa).  ``[material]`` is optional: a continuum energy of any type that the problem adds
 at the macro scale (the matrix), with the scene's volumetric rule.
@@ -34,6 +34,7 @@ import types
 from pathlib import Path
 
 from fenicsfiber.errors import SceneError
+from fenicsfiber.provenance import normalised
 
 #: Plug-in modules already run, by (resolved path, source digest): a sweep or a second
 #: parse of one scene runs the file once.
@@ -97,6 +98,12 @@ def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpe
                          f"file's folder, the callable in it that builds the model), got {named!r}")
     if not isinstance(parameters, dict):
         raise SceneError("microscale.parameters must be a table of the callable's keyword arguments")
+    for key, value in parameters.items():
+        try:
+            normalised(value)  # what the fingerprint holds
+        except TypeError:
+            raise SceneError(f"microscale.parameters.{key} must be a number, string, boolean, or an array or "
+                             f"table of them, got {value!r}") from None
     file, name = named.split(":")
     path = (base / file).resolve()
     try:

@@ -72,13 +72,16 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("--movies", action="store_true", help="also animated GIFs of the networks of Figs 8-9")
     report.add_argument("--choices", nargs="+", default=(), metavar="JSON",
                         help="results of benchmarks/modelling_choices.py for the 'where we differ' section")
-    fit = sub.add_parser("fit", help="fit Ef·Af of fiber-model shear scenes to the shear target")
+    fit = sub.add_parser("fit", help="fit Ef·Af of fiber-model shear scenes, or a plug-in's --parameter, to the "
+                                     "shear target")
     fit.add_argument("scenes", nargs="+", help="one or more shear scenes; with several, also one picture of all")
     fit.add_argument("--draws", type=int, default=3, help="network library draws (seeds) to average")
     fit.add_argument("--set", action="append", metavar="KEY=VALUE")
     fit.add_argument("--weighting", choices=["relative", "absolute"], default="relative",
                      help="misfit at the target strains: relative (default) or absolute")
     fit.add_argument("--max-strain", type=float, help="fit only the target strains up to this one (default all)")
+    fit.add_argument("--parameter", help="plug-in scenes (model = 'microscale'): the microscale.parameters entry "
+                                         "to fit, from the scene's value")
     networks = sub.add_parser("networks", help="fiber-network libraries").add_subparsers(dest="action", required=True)
     gen = networks.add_parser("generate", help="generate a seeded network library (npz)")
     gen.add_argument("--type", required=True, choices=["growth", "delaunay"])
@@ -120,10 +123,14 @@ def _run(args) -> None:
         if MPI.COMM_WORLD.rank == 0:
             print(f"wrote {page}")
     elif args.command == "fit":
-        from fenicsfiber.scenes.fit import fit_fiber_stiffness, fit_picture
+        from fenicsfiber.scenes.fit import fit_fiber_stiffness, fit_picture, fit_plugin_parameter
 
-        results = [fit_fiber_stiffness(scene, args.draws, weighting=args.weighting, max_strain=args.max_strain)
-                   for scene in scenes]
+        if args.parameter is not None and any(scene.microscale is None for scene in scenes):
+            raise SceneError("fit: --parameter is for plug-in scenes (model = 'microscale'); a fiber model's "
+                             "Ef·Af is fitted without it")
+        options = {"weighting": args.weighting, "max_strain": args.max_strain}
+        results = [fit_plugin_parameter(scene, args.parameter, **options) if scene.microscale is not None
+                   else fit_fiber_stiffness(scene, args.draws, **options) for scene in scenes]
         if len(results) > 1 and MPI.COMM_WORLD.rank == 0 and scenes[0].outputs.pictures:
             path = scenes[0].output_dir / "shear_fit_all.png"
             fit_picture(results, path)

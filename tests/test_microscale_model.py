@@ -18,11 +18,14 @@ import pytest
 from conftest import REPO, clean_env, stop_after
 from mpi4py import MPI
 
+from fenicsfiber.analysis.paper import SHEAR_TARGET
 from fenicsfiber.errors import SceneError
 from fenicsfiber.scenes import load_scene, parse_scene
+from fenicsfiber.scenes.fit import fit_plugin_parameter
 from fenicsfiber.scenes.runner import run_scene, run_traction
 
 PLUGIN = REPO / "demos" / "plugin_traction.toml"
+SHEAR = REPO / "demos" / "plugin_shear.toml"
 DEMOS = REPO / "demos"
 #: the coarse gel, few steps, no files but the metrics
 FAST = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 3, "output.xdmf": False,
@@ -37,24 +40,28 @@ def raw(path=PLUGIN):
     return tomllib.loads(path.read_text())
 
 
+#: the demo scene's plug-in parameters
+G, NU = (raw()["microscale"]["parameters"][k] for k in ("G", "nu"))
+
+
 def twin():
     """The continuum scene with the UFL neo-Hookean law the plug-in computes in numpy."""
     scene = raw()
     del scene["microscale"], scene["sweep"]
-    scene.update(name="twin", model="continuum", material={"type": "neo_hookean", "G": 0.26, "nu": 0.3},
+    scene.update(name="twin", model="continuum", material={"type": "neo_hookean", "G": G, "nu": NU},
                  solver={"volumetric_integration": "full"})
     return scene
 
 
 @pytest.mark.parametrize("matrix_G", [None, 0.06])
 def test_plugin_scene_is_its_continuum_twin(shared_tmp, matrix_G):
-    """The plug-in alone, and the plug-in (G 0.2) plus a neo-Hookean [material] matrix (G
-    0.06, the same ν: the laws add), against the UFL law of G 0.26 at the same rule."""
+    """The plug-in alone, and the plug-in (G − 0.06) plus a neo-Hookean [material] matrix
+    (G 0.06 kPa, the same ν: the laws add), against the UFL law of G at the same rule."""
     overrides = {**FAST, "output.directory": str(shared_tmp)}
     plugin = raw()
     if matrix_G is not None:
-        plugin["microscale"]["parameters"]["G"] = 0.26 - matrix_G
-        plugin["material"] = {"type": "neo_hookean", "G": matrix_G, "nu": 0.3}
+        plugin["microscale"]["parameters"]["G"] = G - matrix_G
+        plugin["material"] = {"type": "neo_hookean", "G": matrix_G, "nu": NU}
     scene = parse_scene(plugin, overrides, base=DEMOS)
     assert (scene.solver["volumetric_integration"], scene.loading.steps) == ("full", 3)
     ours = run_traction(scene, progress=False)
@@ -75,7 +82,7 @@ def test_plugin_shear_is_the_analytic_neo_hookean(shared_tmp):
     result = run_scene(parse_scene(scene, base=DEMOS), progress=False)
     gamma, tau = np.array(result["shear_strain"]), np.array(result["shear_stress_Pa"])
     # homogeneous simple shear of a neo-Hookean solid: J = 1, τ = G γ
-    assert np.allclose(tau, 0.26 * gamma * 1e3, rtol=1e-9, atol=1e-9)
+    assert np.allclose(tau, G * gamma * 1e3, rtol=1e-9, atol=1e-9)
     if MPI.COMM_WORLD.rank == 0:
         assert (shared_tmp / "plugin_shear" / "shear_curve.csv").exists()
 
@@ -85,7 +92,7 @@ def test_the_plugin_source_and_parameters_are_in_the_fingerprint(tmp_path):
     plugin.write_bytes((DEMOS / "plugin_microscale_model.py").read_bytes())
     first = parse_scene(raw(), base=tmp_path)
     assert first.microscale.path == str(plugin) and first.fingerprint == parse_scene(raw(), base=tmp_path).fingerprint
-    assert first.physics()["microscale"]["parameters"] == {"G": 0.26, "nu": 0.3}
+    assert first.physics()["microscale"]["parameters"] == {"G": G, "nu": NU}
     softer = raw()
     softer["microscale"]["parameters"]["G"] = 0.2
     assert parse_scene(softer, base=tmp_path).fingerprint != first.fingerprint
@@ -212,3 +219,57 @@ def test_cli_sweeps_the_demo_scene_from_another_folder(tmp_path):
                            "microscale.model='absent.py:f'"], capture_output=True, text=True, timeout=600,
                           cwd=tmp_path, env=clean_env())
     assert done.returncode == 2 and "microscale.model: cannot read" in done.stderr
+
+
+@pytest.mark.parametrize("weighting, max_strain", [("relative", None), ("absolute", None), ("relative", 0.2)])
+def test_fit_of_a_plugin_parameter_is_the_least_squares_modulus(shared_tmp, weighting, max_strain):
+    """The plug-in's shear stress is G γ: the misfit Σ w (G γ − τ)² is least at
+    G = Σ w γ τ / Σ w γ² (w = 1/τ² relative, 1 absolute, 0 beyond max_strain), which
+    the search, that knows nothing of the law, must find."""
+    scene = load_scene(SHEAR, {"loading.steps": 5, "output.directory": str(shared_tmp), "output.pictures": False})
+    result = fit_plugin_parameter(scene, "G", weighting=weighting, max_strain=max_strain)
+    gamma, tau = np.array(SHEAR_TARGET).T
+    w = (1 / tau**2 if weighting == "relative" else np.ones_like(tau)) * (gamma <= (max_strain or 1.0) + 1e-12)
+    expected = np.sum(w * gamma * tau) / np.sum(w * gamma**2) * 1e-3  # Pa → kPa
+    assert result["value"] == pytest.approx(expected, rel=1e-6)
+    assert result["fitted_up_to_strain"] == (max_strain or 0.5) and result["trial_runs"] == len(result["trials"])
+    assert np.allclose(result["fitted_stress_Pa"], result["value"] * gamma * 1e3, rtol=1e-9)
+    if MPI.COMM_WORLD.rank == 0:
+        saved = json.loads((shared_tmp / "plugin_shear_fit" / "fit.json").read_text())
+        assert saved["value"] == result["value"] and saved["parameter"] == "G"
+
+
+def test_the_demo_traction_scene_uses_the_fitted_modulus(shared_tmp):
+    """demos/plugin_traction.toml's G is what the shear fit of demos/plugin_shear.toml
+    gives (to its 4 digits), as the paper's parameters come from the shear curve only."""
+    scene = load_scene(SHEAR, {"output.directory": str(shared_tmp), "output.pictures": False})
+    assert fit_plugin_parameter(scene, "G")["value"] == pytest.approx(G, abs=5e-5)
+
+
+@pytest.mark.parametrize("path, parameter, match", [
+    (SHEAR, "E", r"--parameter must name one of the scene's microscale.parameters \['G', 'nu'\], got 'E'"),
+    (SHEAR, None, "--parameter must name one of"),
+    (PLUGIN, "G", "needs a plug-in model .* with loading.type = 'simple_shear'"),
+    (REPO / "demos" / "yeoh_shear.toml", "G", "needs a plug-in model"),
+])
+def test_fit_of_a_plugin_parameter_names_what_is_wrong(path, parameter, match):
+    with pytest.raises(SceneError, match=match):
+        fit_plugin_parameter(load_scene(path), parameter)
+    zero = raw(SHEAR)
+    zero["microscale"]["parameters"]["G"] = 0.0
+    with pytest.raises(SceneError, match=r"microscale.parameters.G \(the search's start\) must be a number > 0"):
+        fit_plugin_parameter(parse_scene(zero, base=DEMOS), "G")
+
+
+def test_cli_fits_a_plugin_parameter(tmp_path):
+    if MPI.COMM_WORLD.rank != 0:
+        pytest.skip("starts its own run from rank 0")
+    fit = [sys.executable, "-m", "fenicsfiber", "fit", "--set", "output.pictures=false", "--set",
+           f"output.directory='{tmp_path}'"]
+    done = subprocess.run([*fit, str(SHEAR), "--parameter", "G"], capture_output=True, text=True, timeout=600,
+                          cwd=tmp_path, env=clean_env())
+    assert done.returncode == 0, done.stderr
+    assert "microscale.parameters.G = 0.3096" in done.stdout
+    done = subprocess.run([*fit, str(REPO / "demos" / "yeoh_shear.toml"), "--parameter", "G"], capture_output=True,
+                          text=True, timeout=600, cwd=tmp_path, env=clean_env())
+    assert done.returncode == 2 and "--parameter is for plug-in scenes" in done.stderr

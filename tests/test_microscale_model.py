@@ -92,6 +92,9 @@ def test_the_plugin_source_and_parameters_are_in_the_fingerprint(tmp_path):
     plugin.write_bytes((DEMOS / "plugin_microscale_model.py").read_bytes())
     first = parse_scene(raw(), base=tmp_path)
     assert first.microscale.path == str(plugin) and first.fingerprint == parse_scene(raw(), base=tmp_path).fingerprint
+    # the same bytes elsewhere are the same run (a moved project reuses its results)
+    assert first.fingerprint == parse_scene(raw(), base=DEMOS).fingerprint
+    assert "path" not in first.physics()["microscale"]
     assert first.physics()["microscale"]["parameters"] == {"G": G, "nu": NU}
     softer = raw()
     softer["microscale"]["parameters"]["G"] = 0.2

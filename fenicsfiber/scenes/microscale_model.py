@@ -44,7 +44,8 @@ _MODULES: dict[tuple[str, str], types.ModuleType] = {}
 @dataclasses.dataclass(frozen=True)
 class MicroscaleSpec:
     """The ``[microscale]`` section, resolved: ``model`` as the scene names it, ``path``
-    the file it names, ``source_digest`` a sha256 of that file's bytes as read."""
+    the file it names, ``source_digest`` a sha256 of that file's bytes as read (the
+    fingerprint holds all but ``path``: a moved project reuses its saved runs)."""
 
     model: str
     path: str

@@ -200,6 +200,8 @@ class Scene:
         # the preset is resolved into loading.steps and solver.petsc_options already: the same
         # numbers reached by another preset (or written out) are the same run
         physics.pop("outputs"), physics.pop("sweep_thickness"), physics.pop("preset")
+        if physics["microscale"] is not None:  # the plug-in's bytes decide, not where the file lies
+            physics["microscale"].pop("path")
         physics["material_type"] = None if self.material is None else type(self.material).__name__
         return physics
 

@@ -201,11 +201,10 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
         micro = (None, None)
         if scene.fibers is not None:
             metrics.update(microstructure()[0])
-        if isinstance(problem.material, QuadraturePointMaterial):
-            metrics.update(problem.material.solver_summary())
-        if scene.fibers is not None:
             micro = microstructure()[1][:2]
             networks = tracked.gathered()
+        if isinstance(problem.material, QuadraturePointMaterial):  # networks or a plug-in
+            metrics.update(problem.material.solver_summary())
         maps = cell_maps(gel, problem.u, None if gauss is None else sampler.cell_average(gauss), *micro)
     profile = top_surface_profile(gel, problem.u) if (outputs.metrics or outputs.pictures) else None
     metrics["top_surface_profile"] = None if profile is None else profile.tolist()
@@ -303,8 +302,10 @@ def _shear(scene, comm, progress, out) -> dict:
             from fenicsfiber.io.pictures import curve_picture
 
             target = np.array(SHEAR_TARGET).T
-            label = (scene.model if scene.fibers is not None else f"microscale ({scene.microscale.model})"
-                     if scene.microscale is not None else f"{scene.model} ({type(scene.material).__name__})")
+            if scene.microscale is not None:
+                label = f"microscale ({scene.microscale.model})"
+            else:
+                label = scene.model if scene.fibers is not None else f"{scene.model} ({type(scene.material).__name__})"
             curve_picture({label: (gamma, tau)}, out / "shear_curve.png",
                           "shear strain γ", "shear stress τ (Pa)", "simple shear", {"fibrin target": target})
     return result

@@ -276,3 +276,20 @@ def test_cli_fits_a_plugin_parameter(tmp_path):
     done = subprocess.run([*fit, str(REPO / "demos" / "yeoh_shear.toml"), "--parameter", "G"], capture_output=True,
                           text=True, timeout=600, cwd=tmp_path, env=clean_env())
     assert done.returncode == 2 and "--parameter is for plug-in scenes" in done.stderr
+
+
+def test_compare_and_report_take_a_plugin_scene(shared_tmp):
+    from fenicsfiber.scenes.comparison import run_comparison
+    from fenicsfiber.scenes.report import write_report
+
+    common = {**FAST, "output.directory": str(shared_tmp)}
+    scenes = [load_scene(PLUGIN, common), load_scene(REPO / "demos" / "continuum_sweep.toml", common)]
+    summary = run_comparison(scenes, [10.0, 30.0], progress=False)
+    plugin = summary["models"]["plugin"]
+    assert plugin["model"] == "microscale" and plugin["runs"][0]["kernel_imbalance"] >= 1.0
+    # the paper has no numbers for a plug-in: its columns stay empty, the continuum's do not
+    assert plugin["runs"][0]["delta_alpha_top_elements_to_fa_end"] is None
+    page = write_report(scenes, [10.0, 30.0])
+    if MPI.COMM_WORLD.rank == 0:
+        text = page.read_text()
+        assert f"<td>plugin_microscale_model.py:neo_hookean: G (as given)</td><td>{G:g}</td>" in text

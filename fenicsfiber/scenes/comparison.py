@@ -36,7 +36,7 @@ COLUMNS = (
     ("paper", lambda m, h: paper.at_thickness(paper.DELTA_ALPHA_TOP, m, h)),
     ("depth da>0.1", "depth_delta_alpha_above_threshold_um"),
     ("paper", lambda m, h: paper.at_thickness(paper.DEPTH_DELTA_ALPHA, m, h)),
-    ("time s", "wall_time_s"), ("kernel max/mean", "network_kernel_imbalance"),
+    ("time s", "wall_time_s"), ("kernel max/mean", "kernel_imbalance"),
 )
 
 
@@ -117,6 +117,8 @@ def summarise(plan_runs) -> dict:
         for h, run in zip(hs, runs):
             row = {"thickness_um": h, **{k: run.get(k) for _, k in COLUMNS if isinstance(k, str)}}
             row["effective_stiffness_normalised"] = run["effective_stiffness_kPa"] / reference
+            # the microscale model's time per rank, slowest / mean: networks' or a plug-in's
+            row["kernel_imbalance"] = run.get("network_kernel_imbalance", run.get("microscale_kernel_imbalance"))
             row["top_displacement_max_um"] = run["top_displacement_max_um"]
             rows.append(row)
         entry = {"model": scene.model, "runs": rows}

@@ -146,6 +146,10 @@ class _Page:
                 if key in ("C10", "C20", "C30", "G") and value is not None:
                     value *= 1e3  # kPa → Pa
                 rows.append([scene.name, key, value, theirs])
+            plugin = resolved.get("microscale") or {}  # a model of the user's: not in the paper
+            rows += [[scene.name, f"{plugin['model']}: {key} (as given)",
+                      f"{value:.6g}" if isinstance(value, float) else value, None]
+                     for key, value in plugin.get("parameters", {}).items()]
         self._section("Table 1: material parameters (Pa, nN)",
                       "<p>The paper's Ef·Af values were lost from its text; ours are fitted to the shear "
                       "curve only (Fig. 2).</p>", self._table(["scene", "parameter", "ours", "paper"], rows))

@@ -242,6 +242,7 @@ def test_fit_of_a_plugin_parameter_is_the_least_squares_modulus(shared_tmp, weig
     if MPI.COMM_WORLD.rank == 0:
         saved = json.loads((shared_tmp / "plugin_shear_fit" / "fit.json").read_text())
         assert saved["value"] == result["value"] and saved["parameter"] == "G"
+        assert saved["scene_fingerprint"] == scene.fingerprint and "sources" in saved["code_version"]
 
 
 def test_the_demo_traction_scene_uses_the_fitted_modulus(shared_tmp):
@@ -295,3 +296,18 @@ def test_compare_and_report_take_a_plugin_scene(shared_tmp):
     if MPI.COMM_WORLD.rank == 0:
         text = page.read_text()
         assert f"<td>plugin_microscale_model.py:neo_hookean: G (as given)</td><td>{G:g}</td>" in text
+
+
+def test_a_trial_value_that_cannot_be_sheared_is_named(monkeypatch):
+    """A trial run that does not converge ends the fit with the value that failed."""
+    from fenicsfiber.errors import ConvergenceError
+    from fenicsfiber.scenes import fit
+
+    def no_convergence(scene, comm, progress):
+        raise ConvergenceError("Newton did not converge at load factor 0.5", 0.4)
+
+    monkeypatch.setattr(fit, "run_shear", no_convergence)
+    scene = load_scene(SHEAR, {"output.pictures": False})
+    with pytest.raises(ConvergenceError, match=r"shear run at microscale.parameters.G = [0-9.]+ failed: Newton did not") as err:
+        fit_plugin_parameter(scene, "G")
+    assert err.value.last_converged_load == 0.4

@@ -20,8 +20,9 @@ import numpy as np
 from mpi4py import MPI
 
 from fenicsfiber.analysis.paper import SHEAR_TARGET
-from fenicsfiber.errors import SceneError
+from fenicsfiber.errors import ConvergenceError, SceneError
 from fenicsfiber.io.tables import format_table, write_csv, write_json
+from fenicsfiber.provenance import run_record
 from fenicsfiber.scenes.runner import run_shear
 from fenicsfiber.scenes.schema import SimpleShearLoading
 
@@ -128,7 +129,11 @@ def fit_plugin_parameter(scene, parameter: str | None, comm=MPI.COMM_WORLD, weig
 
 def _plugin_curve(scene, parameter: str, value: float, comm):
     spec = dataclasses.replace(scene.microscale, parameters={**scene.microscale.parameters, parameter: value})
-    return _curve(dataclasses.replace(scene, microscale=spec), comm)
+    try:
+        return _curve(dataclasses.replace(scene, microscale=spec), comm)
+    except ConvergenceError as err:  # which trial value could not be sheared
+        raise ConvergenceError(f"fit: the shear run at microscale.parameters.{parameter} = {value:.6g} failed: {err}",
+                               err.last_converged_load) from None
 
 
 def _finish(scene, result: dict, g, tau, w, weighting: str, comm, summary: str) -> None:
@@ -146,7 +151,9 @@ def _finish(scene, result: dict, g, tau, w, weighting: str, comm, summary: str) 
     })
     if comm.rank == 0:
         out = scene.output_dir / f"{scene.name}_fit"
-        write_json(out / "fit.json", result)
+        # what produced it: the scene as resolved (the fitted value is the scene's start), the code
+        write_json(out / "fit.json", {**result, "scene_fingerprint": scene.fingerprint,
+                                      **run_record(scene.physics(), comm.size)})
         write_csv(out / "fit_curve.csv", [{"shear_strain": a, "shear_stress_Pa": b} for a, b in zip(g, tau)])
         if scene.outputs.pictures:
             fit_picture([result], out / "fit.png")

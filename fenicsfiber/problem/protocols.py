@@ -32,7 +32,8 @@ depend on the iterate sequence, the load-step history within a step, or the rank
 A material whose committed state is more than u (networks: node positions, their
 sensitivities, the tether choice) implements ``RestartableMaterial`` too, so that a
 checkpoint can save it and a restart, on any rank count, continue exactly; a
-``MicroscaleModel`` that is a ``RestartableModel`` gets that from ``MicroscaleStress``.
+``MicroscaleModel`` that is a ``RestartableModel`` gets that from ``coupling.plug_in``
+(a ``RestartableMicroscaleStress``).
 A quadrature-point material that is not restartable is run without checkpoints.
 """
 

@@ -12,11 +12,12 @@ import tomllib
 from fenicsfiber.errors import ConvergenceError, SceneError
 
 EPILOG = """output: under the scene's output.directory (default ./results): a traction run in
-  <name>_h<thickness>/, a shear run in <name>/, a sweep's table in <name>_sweep/,
-  a comparison in comparison/, a report in report/index.html.  A folder is replaced
-  only when its run finished; a failed run writes <folder>.failed/ (status.json says
-  why) and leaves the last good results as they were.  Traction runs keep a checkpoint in <folder>.checkpoint/
-  every output.checkpoint_every load steps until they finish.
+  <name>_h<thickness>/, a shear run in <name>/, a sweep's table in <name>_sweep/, a fit
+  in <name>_fit/, a comparison in comparison/, a report in report/index.html.  A folder
+  is replaced only when its run finished; a failed run writes <folder>.failed/
+  (status.json says why) and leaves the last good results as they were.  Traction runs
+  keep a checkpoint in <folder>.checkpoint/ every output.checkpoint_every load steps
+  until they finish (none for a plug-in model that is no RestartableModel).
 resume: `run --resume` continues from the checkpoint (on any rank count) or reuses
   finished results made by the same scene and code; `sweep` and `compare` reuse
   finished runs of the same scene and code (`--rerun`: run all again) and, with

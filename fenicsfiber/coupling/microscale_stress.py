@@ -77,16 +77,17 @@ class MicroscaleStress:
     """A ``QuadraturePointMaterial`` whose stress a ``MicroscaleModel`` supplies.
 
     ``matrix`` is a continuum ``StrainEnergy`` (kPa) that the problem adds at the macro
-    scale with the scene's volumetric rule, or None.  ``summary_prefix`` names the keys
-    of ``solver_summary`` (``<prefix>_evaluations``, ``time_<prefix>_kernel_s``, …)."""
+    scale with the scene's volumetric rule, or None.  ``points`` is ``gauss_points(domain)``
+    where the caller has it already (it built the model at them).  ``summary_prefix`` names
+    the keys of ``solver_summary`` (``<prefix>_evaluations``, ``time_<prefix>_kernel_s``, …)."""
 
     summary_prefix = "microscale"
 
-    def __init__(self, domain, model: MicroscaleModel, matrix=None):
+    def __init__(self, domain, model: MicroscaleModel, matrix=None, points: GaussPoints | None = None):
         if not isinstance(model, MicroscaleModel):
             raise TypeError(f"model must implement fenicsfiber.problem.protocols.MicroscaleModel, "
                             f"got {type(model).__name__}")
-        layout = gauss_points(domain)
+        layout = gauss_points(domain) if points is None else points
         if model.points != layout.count:
             raise ValueError(f"model.points must be {layout.count} (this rank's {len(layout.cells)} owned "
                              f"cells × {len(layout.reference)} Gauss points), got {model.points}")
@@ -265,11 +266,11 @@ class RestartableMicroscaleStress(MicroscaleStress):
     that a checkpoint saves the model's committed state (by ``point_keys``) and the
     counters of the run so far, and a restart on any rank count continues exactly."""
 
-    def __init__(self, domain, model: RestartableModel, matrix=None):
+    def __init__(self, domain, model: RestartableModel, matrix=None, points: GaussPoints | None = None):
         if not isinstance(model, RestartableModel):
             raise TypeError(f"model must implement fenicsfiber.problem.protocols.RestartableModel "
                             f"(committed_fields, restore_fields), got {type(model).__name__}")
-        super().__init__(domain, model, matrix)
+        super().__init__(domain, model, matrix, points)
 
     def committed_state(self) -> tuple[PointFields, dict]:
         return self.model.committed_fields(), self._counters()
@@ -287,8 +288,8 @@ class RestartableMicroscaleStress(MicroscaleStress):
         self._forget_evaluation()
 
 
-def plug_in(domain, model: MicroscaleModel, matrix=None) -> MicroscaleStress:
-    """The problem's material for ``model`` at ``gauss_points(domain)``: restartable
-    (checkpoints) where the model is a ``RestartableModel``."""
+def plug_in(domain, model: MicroscaleModel, matrix=None, points: GaussPoints | None = None) -> MicroscaleStress:
+    """The problem's material for ``model`` at ``points = gauss_points(domain)`` (given if
+    the caller has them): restartable (checkpoints) where the model is a ``RestartableModel``."""
     kind = RestartableMicroscaleStress if isinstance(model, RestartableModel) else MicroscaleStress
-    return kind(domain, model, matrix)
+    return kind(domain, model, matrix, points)

@@ -50,7 +50,7 @@ class NetworkStress(RestartableMicroscaleStress):
         layout = gauss_points(domain)
         npts = len(layout.reference)
         ids = network_assignment(placement, layout.original, npts, len(library.networks), seed, layout.positions)
-        super().__init__(domain, NetworkModel(library, fibers, ids, options), matrix)
+        super().__init__(domain, NetworkModel(library, fibers, ids, options), matrix, layout)
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
         self._at_saddle = []  # per committed step: networks the saddle escapes left at a saddle
         self._saddle_escapes = 0  # over the committed steps: saddles the network solver left

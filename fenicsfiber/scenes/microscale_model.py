@@ -146,4 +146,5 @@ def microscale_material(scene, domain):
     """The scene's plug-in at the Gauss points of ``domain``, its ``[material]`` the matrix."""
     from fenicsfiber.coupling import gauss_points, plug_in
 
-    return plug_in(domain, scene.microscale.build(gauss_points(domain)), matrix=scene.material)
+    points = gauss_points(domain)
+    return plug_in(domain, scene.microscale.build(points), matrix=scene.material, points=points)

@@ -172,8 +172,7 @@ def test_position_placement_puts_the_same_networks_in_both_layouts_refined_patch
     for layout in ("tensor", "local"):
         gel = build_gel_mesh(GelGeometry(thickness=30.0, layout=layout))
         points = gauss_points(gel.mesh)
-        where = fem.Expression(ufl.SpatialCoordinate(gel.mesh), points.reference).eval(
-            gel.mesh, points.cells).reshape(-1, 3)
+        where = points.positions
         g = gel.geometry
         patch = (where[:, 0] < g.refined_length) & (where[:, 1] > g.thickness - g.refined_depth)
         ids = network_assignment("position", points.original, len(points.reference), 50, seed=0, positions=where)

@@ -8,10 +8,12 @@ answer) and the analytic simple-shear stress G γ.  tests/microscale_plugins.py 
 plug-ins behind other contracts: no restart, a state that changes the stress, no model."""
 
 import datetime
+import hashlib
 import json
 import subprocess
 import sys
 import tomllib
+import uuid
 
 import numpy as np
 import pytest
@@ -105,6 +107,74 @@ def test_the_plugin_source_and_parameters_are_in_the_fingerprint(tmp_path):
     edited = parse_scene(raw(), base=tmp_path)
     assert edited.microscale.source_digest != first.microscale.source_digest
     assert edited.fingerprint != first.fingerprint
+
+
+#: a plug-in split over two files: the callable's file imports its law from a neighbour
+HELPER = """SCALE = {scale}
+
+
+def scaled(G):
+    return SCALE * G
+"""
+SPLIT_PLUGIN = """import json
+
+import numpy as np
+
+from fenicsfiber.networks.fiber_law import fiber_force
+from {helper} import scaled
+
+
+def make(points, G=1.0):
+    return scaled(np.float64(G)), fiber_force, json
+"""
+
+
+def split_plugin(folder, scale=1.0):
+    """The two files in ``folder``; the helper's module name is new to this process."""
+    helper = f"plugin_helper_{uuid.uuid4().hex}"
+    (folder / f"{helper}.py").write_text(HELPER.format(scale=scale))
+    (folder / "split.py").write_text(SPLIT_PLUGIN.format(helper=helper))
+    return helper
+
+
+def test_the_modules_a_plugin_imports_beside_it_are_in_its_spec(tmp_path):
+    """The helper imports though its folder was on no search path, and is the only module
+    listed: installed packages (numpy), the standard library (json) and this package are
+    the environment's."""
+    helper = split_plugin(tmp_path)
+    spec = parse_scene({**raw(), "microscale": {"model": "split.py:make"}}, base=tmp_path).microscale
+    assert list(spec.imports) == [helper]
+    assert spec.factory()(None)[0] == 1.0
+    assert spec.imports[helper] == hashlib.sha256((tmp_path / f"{helper}.py").read_bytes()).hexdigest()[:16]
+
+
+FRESH_FINGERPRINT = """import json, sys, tomllib
+import mpi4py.MPI
+from fenicsfiber.scenes import parse_scene
+raw = tomllib.loads(open(sys.argv[1]).read())
+raw["microscale"] = {"model": "split.py:make"}
+print(parse_scene(raw, base=sys.argv[2]).fingerprint)
+"""
+
+
+def test_an_edit_of_a_file_the_plugin_imports_changes_the_fingerprint(tmp_path):
+    """What a later process sees: the same files give the same fingerprint, an edit of the
+    helper alone (the plug-in's own file unchanged) another one, so a saved run is not
+    reused."""
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("starts fresh processes; one rank's check is enough")
+
+    def fingerprint():
+        done = subprocess.run([sys.executable, "-c", FRESH_FINGERPRINT, str(PLUGIN), str(tmp_path)],
+                              capture_output=True, text=True, timeout=120, env=clean_env())
+        assert done.returncode == 0, done.stderr
+        return done.stdout.strip()
+
+    helper = split_plugin(tmp_path)
+    first = fingerprint()
+    assert fingerprint() == first
+    (tmp_path / f"{helper}.py").write_text(HELPER.format(scale=2.0))
+    assert fingerprint() != first
 
 
 @pytest.mark.parametrize("section, match", [

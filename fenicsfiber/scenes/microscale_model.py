@@ -17,9 +17,12 @@ kPa).  ``[material]`` is optional: a continuum energy of any type that the probl
 at the macro scale (the matrix), with the scene's volumetric rule.
 
 The file is read once, when the scene is: its bytes are what runs and what the scene's
-fingerprint holds, so a saved run is reused only with the same plug-in source (files it
-imports are not covered: keep a plug-in in one file, or change its parameters).  Its
-callable and parameters are checked then, before anything is built.  A model that is a
+fingerprint holds, with the bytes of every module its globals reach once it has run
+(transitively; an import inside a function body is not seen) that is no installed
+package, the standard library or this package: a plug-in split over files next to it
+reuses a saved run only with the same sources of all of them.  Its folder goes first on ``sys.path`` (as a script's does), so
+those files import as they would beside a script.  Its callable and parameters are
+checked then, before anything is built.  A model that is a
 ``RestartableModel`` is checkpointed like the networks; any other runs without
 checkpoints (the runner says so).
 """
@@ -29,7 +32,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import inspect
+import site
 import sys
+import sysconfig
 import types
 from pathlib import Path
 
@@ -51,6 +56,8 @@ class MicroscaleSpec:
     path: str
     source_digest: str
     parameters: dict = dataclasses.field(default_factory=dict)
+    #: module name -> sha256 of its file, for the plug-in's own modules it reaches (above)
+    imports: dict = dataclasses.field(default_factory=dict)
 
     @property
     def callable_name(self) -> str:
@@ -113,7 +120,8 @@ def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpe
         raise SceneError(f"microscale.model: cannot read {path} (relative to the scene file's folder "
                          f"{base}): {err.strerror or err}") from None
     digest = hashlib.sha256(source).hexdigest()[:16]
-    factory = getattr(_module(path, source, digest), name, None)
+    module = _module(path, source, digest)
+    factory = getattr(module, name, None)
     if not callable(factory):
         raise SceneError(f"microscale.model: {file} has no callable {name!r}")
     try:
@@ -123,16 +131,19 @@ def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpe
                          "points, then these)") from None
     except ValueError:  # a callable without a signature (a builtin): nothing to check
         pass
-    return MicroscaleSpec(model=named, path=str(path), source_digest=digest, parameters=dict(parameters))
+    return MicroscaleSpec(model=named, path=str(path), source_digest=digest, parameters=dict(parameters),
+                          imports=_local_imports(module))
 
 
 def _module(path: Path, source: bytes, digest: str) -> types.ModuleType:
     """The plug-in file run as a module, once per source."""
     key = (str(path), digest)
     if key not in _MODULES:
-        module = types.ModuleType(f"fenicsfiber_plugin_{digest}")
+        module = types.ModuleType(f"{_PLUGIN_PREFIX}{digest}")
         module.__file__ = str(path)
         sys.modules[module.__name__] = module  # dataclasses and pickling look their module up
+        if str(path.parent) not in sys.path:  # its neighbours import as beside a script
+            sys.path.insert(0, str(path.parent))
         try:
             exec(compile(source, str(path), "exec"), module.__dict__)
         except Exception as err:
@@ -140,6 +151,50 @@ def _module(path: Path, source: bytes, digest: str) -> types.ModuleType:
             raise SceneError(f"microscale.model: running {path} failed: {type(err).__name__}: {err}") from err
         _MODULES[key] = module
     return _MODULES[key]
+
+
+_PLUGIN_PREFIX = "fenicsfiber_plugin_"
+
+#: Where installed code lies: what it runs is the environment's, as for the built-in models.
+_INSTALLED = tuple({Path(p).resolve() for p in (*(sysconfig.get_paths()[k] for k in ("stdlib", "platstdlib", "purelib",
+                                                                                      "platlib")),
+                                                  *site.getsitepackages(), site.getusersitepackages())})
+
+#: sha256 of each plug-in source file by path, as first read in this process: the code a
+#: process runs is the code it imported then, whatever is edited later (code_version alike).
+_FILE_DIGESTS: dict[str, str] = {}
+
+
+def _local_imports(module: types.ModuleType) -> dict[str, str]:
+    """Module name -> sha256 of its file for the modules ``module``'s globals reach (the
+    modules it imported and those of the functions and classes it imported from them),
+    transitively, that are the user's own: no installed package, no standard library, not
+    this package, not a plug-in file itself (its digest is the spec's)."""
+    found: dict[str, str] = {}
+    pending = [module]
+    while pending:
+        for value in list(vars(pending.pop()).values()):
+            other = value if isinstance(value, types.ModuleType) else sys.modules.get(
+                str(getattr(value, "__module__", None)))
+            if other is None or other.__name__ in found or not _is_users_own(other):
+                continue
+            file = str(Path(other.__file__).resolve())
+            if file not in _FILE_DIGESTS:
+                _FILE_DIGESTS[file] = hashlib.sha256(Path(file).read_bytes()).hexdigest()[:16]
+            found[other.__name__] = _FILE_DIGESTS[file]
+            pending.append(other)
+    return dict(sorted(found.items()))
+
+
+def _is_users_own(module: types.ModuleType) -> bool:
+    name = module.__name__
+    top = name.partition(".")[0]
+    if top in sys.stdlib_module_names or top == "fenicsfiber" or name.startswith(_PLUGIN_PREFIX):
+        return False
+    file = getattr(module, "__file__", None)  # None for builtins and namespace packages
+    if not file or not file.endswith(".py") or not Path(file).is_file():
+        return False
+    return not any(Path(file).resolve().is_relative_to(root) for root in _INSTALLED)
 
 
 def microscale_material(scene, domain):

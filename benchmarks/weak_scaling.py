@@ -56,10 +56,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 OUTPUT = REPO / "benchmarks" / "weak_scaling.json"
 QUIET = {"output.xdmf": False, "output.pictures": False, "output.checkpoint_every": 0}
+#: the fiber cases with the macro mesh partitioned (network.parallel): the layout that scales
 CASES = {
-    "delaunay": ("delaunay_traction.toml", {"geometry.thickness": 10.0, "loading.steps": 5}),
+    "delaunay": ("delaunay_traction.toml", {"geometry.thickness": 10.0, "loading.steps": 5,
+                                            "network.parallel": "partition"}),
     "growth": ("growth_traction.toml", {"geometry.thickness": 5.0, "geometry.fine_size": 1.5,
-                                        "geometry.coarse_size": 8.0, "network.count": 6, "loading.steps": 3}),
+                                        "geometry.coarse_size": 8.0, "network.count": 6, "loading.steps": 3,
+                                        "network.parallel": "partition"}),
 }
 GAMG = {"ksp_type": "gmres", "pc_type": "gamg", "ksp_rtol": 1e-10, "ksp_max_it": 1000}
 #: cells per side of the 3D block of the linear-solve cases (a cube of the Yeoh gel in simple shear)
@@ -92,8 +95,8 @@ def measure(case: str, output: Path) -> None:
     built = {}
     build_material = runner.build_material
 
-    def keep(scene_, domain):  # the material the runner builds, to read its counters afterwards
-        built["material"], built["domain"] = build_material(scene_, domain), domain
+    def keep(scene_, domain, service=None):  # the material the runner builds, to read its counters afterwards
+        built["material"], built["domain"] = build_material(scene_, domain, service), domain
         return built["material"]
 
     runner.build_material = keep

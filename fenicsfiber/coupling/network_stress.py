@@ -44,13 +44,16 @@ class NetworkStress(RestartableMicroscaleStress):
     summary_prefix = "network"
 
     def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0,
-                 placement: str = "cell"):
-        from fenicsfiber.networks.model import NetworkModel
+                 placement: str = "cell", service=None):
+        from fenicsfiber.networks.model import NetworkModel, SolverOptions
 
         layout = gauss_points(domain)
         npts = len(layout.reference)
         ids = network_assignment(placement, layout.original, npts, len(library.networks), seed, layout.positions)
-        super().__init__(domain, NetworkModel(library, fibers, ids, options), matrix, layout)
+        # ``service``: a NetworkService (network_sharing.py) whose ranks solve the networks
+        model = (NetworkModel(library, fibers, ids, options) if service is None
+                 else service.model(library, fibers, ids, options or SolverOptions()))
+        super().__init__(domain, model, matrix, layout)
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
         self._at_saddle = []  # per committed step: networks the saddle escapes left at a saddle
         self._saddle_escapes = 0  # over the committed steps: saddles the network solver left
@@ -181,7 +184,18 @@ class NetworkStress(RestartableMicroscaleStress):
                 # point evaluations linearised from the committed solve (SolverOptions.skip_tol)
                 "network_solves_skipped_fraction": float(skipped[1] / max(skipped.sum(), 1)),
                 "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
-                **super().solver_summary()}
+                **super().solver_summary(), **self._shared_balance()}
+
+    def _shared_balance(self) -> dict:
+        """Networks solved on every rank for a macro problem on one (network_sharing.py):
+        the balance of the ranks' network time and points, not of this one rank's."""
+        from fenicsfiber.coupling.network_sharing import SharedNetworkModel
+
+        if not isinstance(self.model, SharedNetworkModel):
+            return {}
+        seconds, ranks = self.model.rank_seconds, len(self.model.rank_seconds)
+        return {"network_kernel_imbalance": float(seconds.max() / seconds.mean()) if seconds.mean() > 0 else 1.0,
+                "network_points_imbalance": float(-(-self.model.points // ranks) * ranks / max(self.model.points, 1))}
 
     def _over_ranks(self, per_step: list[int]) -> list[int]:
         """A per committed step count (``_regularised``, ``_at_saddle``) summed over the

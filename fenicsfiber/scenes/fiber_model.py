@@ -29,6 +29,11 @@ class NetworkSpec:
     seed: int = 2016
     placement_seed: int = 0
     placement: str = "cell"  # or "position" (networks/placement.py)
+    # "round_robin": the macro problem on rank 0 alone, every rank solves every size-th Gauss
+    # point's network (coupling/network_sharing.py): the same numbers on any rank count, bit
+    # for bit; "partition": each rank assembles its part of the mesh and solves its cells'
+    # networks, the layout that scales to many ranks (the serial macro problem does not)
+    parallel: str = "round_robin"
     solver: dict = dataclasses.field(default_factory=dict)
     generator: dict = dataclasses.field(default_factory=dict)
 
@@ -39,6 +44,9 @@ class NetworkSpec:
         from fenicsfiber.networks.placement import PLACEMENTS
 
         require_choice("network.placement", self.placement, PLACEMENTS)
+        from fenicsfiber.coupling.network_sharing import PARALLEL
+
+        require_choice("network.parallel", self.parallel, PARALLEL)
         if not isinstance(self.solver, dict) or not isinstance(self.generator, dict):
             raise SceneError("network.solver and network.generator must be tables")
 
@@ -113,11 +121,12 @@ def cached_library(kind: str, spec: NetworkSpec, comm):
     return CompiledLibrary(networks)
 
 
-def network_material(scene, domain):
-    """NetworkStress for the scene's fiber model on ``domain``."""
+def network_material(scene, domain, service=None):
+    """NetworkStress for the scene's fiber model on ``domain`` (its networks solved by
+    ``service``'s ranks where given: ``network.parallel = "round_robin"``)."""
     from fenicsfiber.coupling import NetworkStress
     from fenicsfiber.networks.model import SolverOptions
 
     library = cached_library(scene.model, scene.network, domain.comm)
     return NetworkStress(domain, library, scene.fibers, scene.material, SolverOptions(**scene.network.solver),
-                         seed=scene.network.placement_seed, placement=scene.network.placement)
+                         seed=scene.network.placement_seed, placement=scene.network.placement, service=service)

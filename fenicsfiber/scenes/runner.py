@@ -58,9 +58,9 @@ class Progress:
             self.bar.close()
 
 
-def build_material(scene, domain):
+def build_material(scene, domain, service=None):
     """The scene's constitutive model: a UFL continuum energy, networks at the Gauss
-    points, or the scene's plug-in there."""
+    points (solved by ``service``'s ranks where given), or the scene's plug-in there."""
     if scene.microscale is not None:
         from fenicsfiber.scenes.microscale_model import microscale_material
 
@@ -69,7 +69,7 @@ def build_material(scene, domain):
         return scene.material
     from fenicsfiber.scenes.fiber_model import network_material
 
-    return network_material(scene, domain)
+    return network_material(scene, domain, service)
 
 
 def _restartable(material, checkpoint_every: int, comm) -> bool:
@@ -93,25 +93,44 @@ def _rank0(comm, action, *args):
 
 def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool = False) -> dict:
     """The gel cell-traction run at ``scene.geometry.thickness``; returns the metrics.
-    With ``resume``, continues from the run's checkpoint if there is one."""
+    With ``resume``, continues from the run's checkpoint if there is one.  A fiber scene
+    with ``network.parallel = "round_robin"`` on several ranks runs on rank 0 as it would
+    on one rank while every rank solves networks (coupling/network_sharing.py); rank 0's
+    metrics are returned everywhere."""
+    if scene.network is not None and scene.network.parallel == "round_robin" and comm.size > 1:
+        from fenicsfiber.coupling.network_sharing import NetworkService, serve_networks
+
+        metrics = None
+        if comm.rank == 0:
+            with NetworkService(comm) as service:
+                metrics = _run_traction(scene, MPI.COMM_SELF, progress, resume, service)
+        else:
+            serve_networks(comm)  # until rank 0's run ends; its error, if any, ends this rank too
+        return comm.bcast(metrics, root=0)
+    return _run_traction(scene, comm, progress, resume)
+
+
+def _run_traction(scene, comm, progress, resume, service=None) -> dict:
     final = scene.output_dir / folder_name(scene.name, scene.geometry.thickness)
     checkpoint = Checkpoint(final, scene.fingerprint, comm)
     with RunFolder(final, comm) as out:  # writable, checked before anything is built
-        metrics = _traction(scene, comm, progress, out, checkpoint, resume and checkpoint.exists)
+        metrics = _traction(scene, comm, progress, out, checkpoint, resume and checkpoint.exists, service)
     checkpoint.remove()
     return metrics
 
 
-def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
+def _traction(scene, comm, progress, out, checkpoint, resume, service=None) -> dict:
     from fenicsfiber.analysis.traction import top_surface_profile, traction_metrics
     from fenicsfiber.mesh import build_gel_mesh
     from fenicsfiber.problem.loads import gel_traction
 
     g, outputs, loading = scene.geometry, scene.outputs, scene.loading
     start = time.perf_counter()
+    ranks = comm.size if service is None else service.comm.size  # the job's, for the records
     gel = build_gel_mesh(g, comm)
     dirichlet, point_loads = gel_traction(gel, loading.total_force)
-    problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh), dirichlet, point_loads, scene.solver)
+    problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh, service), dirichlet, point_loads,
+                                  scene.solver)
     restartable = _restartable(problem.material, outputs.checkpoint_every, comm)
     every = outputs.checkpoint_every if restartable else 0
     path = checkpoint.load(problem) if resume and restartable else LoadPath()
@@ -172,7 +191,7 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
         _rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
                                                        "last_converged_load": err.last_converged_load,
                                                        "scene_fingerprint": scene.fingerprint,
-                                                       **run_record(scene.physics(), comm.size)})
+                                                       **run_record(scene.physics(), ranks)})
         raise err from None
     finally:
         bar.close()
@@ -189,7 +208,7 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
                # and why each first try failed ("" if none)
                "load_steps_tightened_because": "; ".join(f"load factor {r.load_factor:.6g}: {r.tightened_because}"
                                                          for r in history if r.tightened),
-               "cells": gel.mesh.topology.index_map(3).size_global, "ranks": comm.size,
+               "cells": gel.mesh.topology.index_map(3).size_global, "ranks": ranks,
                "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
     maps = networks = None
     if outputs.metrics:
@@ -215,7 +234,7 @@ def _traction(scene, comm, progress, out, checkpoint, resume) -> dict:
         if comm.rank == 0:
             profile_picture({scene.model: (profile[:, 0], profile[:, 1])}, (g.fa_start, g.fa_end),
                             out / "top_surface_displacement.png", f"top surface, h = {g.thickness:g} µm")
-    record = run_record(scene.physics(), comm.size)
+    record = run_record(scene.physics(), ranks)
     if comm.rank == 0:
         if outputs.metrics:
             write_json(out / "metrics.json", {**metrics, **record})

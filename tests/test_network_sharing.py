@@ -1,0 +1,139 @@
+"""Networks dealt round-robin over the ranks with the macro problem on rank 0
+(fenicsfiber.coupling.network_sharing, ``[network] parallel = "round_robin"``).
+
+The claim is exactness: the shares of a model answer what one model of every point
+answers, bit for bit, and a 2-rank run of a growth traction scene gives the 1-rank run's
+numbers exactly (the partitioned 2-rank run does not: the floppy networks amplify the
+other summation order)."""
+
+import numpy as np
+import pytest
+from conftest import REPO, stop_after
+from mpi4py import MPI
+
+from fenicsfiber.errors import ConvergenceError, SceneError
+from fenicsfiber.coupling.network_sharing import NetworkShare, _merge, _remote_error, _split, _told
+from fenicsfiber.networks import FiberParameters
+from fenicsfiber.networks.library import generate
+from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
+from fenicsfiber.scenes import load_scene
+from fenicsfiber.scenes.runner import run_traction
+
+GROWTH = REPO / "demos" / "growth_traction.toml"
+#: the coarse growth gel (h = 5 µm, 6 networks), 4 steps, checkpoints at every step
+SMALL = {"geometry.thickness": 5.0, "geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "network.count": 6,
+         "loading.steps": 4, "output.pictures": False, "output.xdmf": False, "output.checkpoint_every": 1}
+EXACT = ("fa_displacement_mean_um", "fa_principal_stress_nodal_mean_Pa", "fa_principal_stress_gauss_mean_Pa",
+         "delta_alpha_top_elements_to_fa_end", "depth_u_above_threshold_um", "network_iterations",
+         "network_saddle_escapes", "newton_iterations")
+
+
+def test_merge_and_split_are_the_per_point_concatenation():
+    rng = np.random.default_rng(3)
+    sizes = rng.integers(0, 5, 11)
+    values = [rng.standard_normal(s) for s in sizes]  # one chunk per point
+    shares = [np.arange(r, 11, 3) for r in range(3)]
+    parts = [(mine, sizes[mine], np.concatenate([values[p] for p in mine])) for mine in shares]
+    merged_sizes, flat = _merge(11, parts)
+    assert np.array_equal(merged_sizes, sizes) and np.array_equal(flat, np.concatenate(values))
+    for mine, per_point, part in parts:
+        back_sizes, back = _split(mine, merged_sizes, flat)
+        assert np.array_equal(back_sizes, per_point) and np.array_equal(back, part)
+
+
+def test_shares_answer_what_one_model_of_every_point_answers():
+    """Three shares of 13 growth points through a load, a cut-back and a rebase: τ, dτ/dF,
+    the iterations and the committed state are those of a single model, bit for bit."""
+    networks, _ = generate("growth", 4, seed=9)
+    library = CompiledLibrary(networks)
+    fibers = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
+    options = SolverOptions(stress_rtol=1e-6, max_iterations=300, start="second_iterate")
+    assignment = np.arange(13) % 4
+    whole = NetworkModel(library, fibers, assignment, options)
+    shares = [NetworkShare(rank, 3, library, fibers, assignment, options) for rank in range(3)]
+    rng = np.random.default_rng(1)
+    direction = rng.standard_normal((13, 3, 3))
+    for command, scale in (("evaluate", 0.02), ("rebase", None), ("evaluate", 0.03), ("commit", None),
+                           ("evaluate", 0.06), ("rollback", None), ("evaluate", 0.05), ("commit", None)):
+        if command != "evaluate":
+            getattr(whole, command)()
+            for share in shares:
+                share.apply(command, ())
+            continue
+        F = np.eye(3) + scale * direction
+        tau, _, dtau, report = whole.evaluate(F, tangent=True, raise_on_failure=False)
+        assert report.converged.all() and report.iterations.sum() > 0
+        for share in shares:
+            t, dt, part, _ = share.apply("evaluate", (F, True, None))
+            assert np.array_equal(t, tau[share.mine]) and np.array_equal(dt, dtau[share.mine])
+            assert np.array_equal(part.iterations, report.iterations[share.mine])
+    fields = whole.committed_fields()
+    for name, (sizes, flat) in fields.items():
+        parts = [(share.mine, *share.apply("committed_fields", ())[name]) for share in shares]
+        merged = _merge(13, parts)
+        assert np.array_equal(merged[0], sizes) and np.array_equal(merged[1], flat), name
+
+
+def small(shared_tmp, **more):
+    return load_scene(GROWTH, {**SMALL, "output.directory": str(shared_tmp), **more})
+
+
+def needs_two_ranks():
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("compares a 2-rank run with a serial one: run under mpirun -n 2")
+
+
+def test_a_round_robin_run_on_two_ranks_is_the_serial_run(shared_tmp):
+    needs_two_ranks()
+    shared = run_traction(small(shared_tmp / "shared", **{"network.parallel": "round_robin"}), progress=False)
+    serial = run_traction(small(shared_tmp / f"serial{MPI.COMM_WORLD.rank}"), MPI.COMM_SELF, progress=False)
+    for key in EXACT:
+        assert shared[key] == serial[key], key
+    assert shared["ranks"] == 2 and shared["network_points_imbalance"] <= 1.01
+    # every rank solved networks: neither rank idled through the kernel
+    assert 0 < shared["network_kernel_imbalance"] < 1.5
+
+
+def test_a_round_robin_run_resumes_exactly_and_its_errors_end_every_rank(shared_tmp, monkeypatch):
+    """Stopped after 2 of 4 steps (Ctrl-C on rank 0, the only one that steps), resumed on
+    these ranks: the uninterrupted run's numbers.  A run that does not converge (on rank 0,
+    the only one that steps) raises the ConvergenceError on every rank."""
+    needs_two_ranks()
+    scene = small(shared_tmp, **{"network.parallel": "round_robin"})
+    reference = run_traction(scene, progress=False)
+    stop_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_traction(scene, progress=False)
+    monkeypatch.undo()
+    resumed = run_traction(scene, progress=False, resume=True)
+    assert resumed["resumed_from_load_factor"] == 0.5
+    for key in EXACT:
+        assert resumed[key] == reference[key], key
+    with pytest.raises(ConvergenceError, match="did not converge"):
+        run_traction(small(shared_tmp, **{"network.parallel": "round_robin", "loading.steps": 1,
+                                          "loading.max_cutbacks": 0, "solver.petsc_options.snes_max_it": 1}),
+                     progress=False)
+
+
+def test_parallel_names_its_choices():
+    with pytest.raises(SceneError, match=r"network\.parallel"):
+        load_scene(GROWTH, {"network.parallel": "scatter"})
+
+
+@pytest.mark.parametrize("err", [SceneError("network.count: bad"), ConvergenceError("no convergence", 0.25),
+                                 KeyboardInterrupt(), OSError(13, "Permission denied", "/x"),
+                                 OSError("network library /x: cannot write"), ValueError("bug")])
+def test_the_other_ranks_end_with_rank_0s_error(err):
+    """What the CLI reads of it (its class, for the exit code; message, load, file name)
+    comes back on the ranks that only solved networks."""
+    again = _remote_error(*_told(err))
+    kind = RuntimeError if type(err) is ValueError else type(err)
+    assert type(again) is kind
+    if isinstance(err, (SceneError, ConvergenceError, OSError)):
+        assert str(again) == str(err)
+    if isinstance(err, ConvergenceError):
+        assert again.last_converged_load == 0.25
+    if isinstance(err, OSError):
+        assert (again.errno, again.strerror, again.filename) == (err.errno, err.strerror, err.filename)
+    if type(err) is ValueError:  # a bug: an internal error everywhere, naming it
+        assert "ValueError: bug" in str(again)

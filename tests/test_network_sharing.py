@@ -12,7 +12,7 @@ from conftest import REPO, stop_after
 from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError, SceneError
-from fenicsfiber.coupling.network_sharing import NetworkShare, _merge, _remote_error, _split, _told
+from fenicsfiber.coupling.network_sharing import NetworkShare, _merge, _remote_error, _split, _start, _told
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
@@ -137,3 +137,14 @@ def test_the_other_ranks_end_with_rank_0s_error(err):
         assert (again.errno, again.strerror, again.filename) == (err.errno, err.strerror, err.filename)
     if type(err) is ValueError:  # a bug: an internal error everywhere, naming it
         assert "ValueError: bug" in str(again)
+
+
+def test_a_share_that_cannot_start_answers_its_failure():
+    """Told to rank 0 in the gather the others wait in, not raised on the spot (which would
+    leave them waiting)."""
+    networks, _ = generate("growth", 2, seed=9)
+    fibers = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
+    share, failure = _start(0, 2, (CompiledLibrary(networks), fibers, np.array([0, 1, 7]), SolverOptions()))
+    assert share is None and "network_of_point must index the 2 library networks" in failure.message
+    share, failure = _start(1, 2, (CompiledLibrary(networks), fibers, np.array([0, 1, 1]), SolverOptions()))
+    assert failure is None and list(share.mine) == [1]

@@ -83,11 +83,10 @@ class SharedNetworkModel:
         included); a share that raised raises here, naming its rank."""
         self.comm.bcast((command, args), root=0)
         if command == "start":
-            self._local = NetworkShare(0, self.comm.size, *args)
-            answer = None
+            self._local, answer = _start(0, self.comm.size, args)
         else:
             answer = _answer(self._local, command, args)
-        answers = self.comm.gather(answer, root=0)
+        answers = self.comm.gather(answer, root=0)  # also after a failure here: the others wait in it
         for rank, value in enumerate(answers):
             if isinstance(value, ShareFailure):
                 raise RuntimeError(f"network share of rank {rank} failed: {value.message}\n{value.trace}")
@@ -178,6 +177,14 @@ class ShareFailure:
         self.trace = traceback.format_exc()
 
 
+def _start(rank: int, size: int, args):
+    """(this rank's NetworkShare, None), or (None, the ShareFailure to answer)."""
+    try:
+        return NetworkShare(rank, size, *args), None
+    except Exception as err:  # noqa: BLE001 - told to rank 0
+        return None, ShareFailure(err)
+
+
 def _answer(share, command, args):
     try:
         return share.apply(command, args)
@@ -222,11 +229,7 @@ def serve_networks(comm) -> None:
                 raise _remote_error(*args[0])
             return
         if command == "start":
-            answer = None
-            try:
-                share = NetworkShare(comm.rank, comm.size, *args)
-            except Exception as err:  # noqa: BLE001 - told to rank 0
-                answer = ShareFailure(err)
+            share, answer = _start(comm.rank, comm.size, args)
         else:
             answer = _answer(share, command, args)
         comm.gather(answer, root=0)

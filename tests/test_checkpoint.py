@@ -98,10 +98,14 @@ def test_a_checkpoint_of_other_physics_is_refused(shared_tmp, monkeypatch):
         run_traction(other, progress=False, resume=True)
 
 
-def test_growth_resumed_equals_uninterrupted(shared_tmp, monkeypatch):
+@pytest.mark.parametrize("parallel", ["round_robin", "partition"])
+def test_growth_resumed_equals_uninterrupted(shared_tmp, monkeypatch, parallel):
     """The networks' committed state (node positions, dx/dF, tether choice, counters)
-    comes back exactly: the resumed growth run is the uninterrupted one."""
-    scene = load_scene(GROWTH, {**GROWTH_SMALL, "output.directory": str(shared_tmp)})
+    comes back exactly: the resumed growth run is the uninterrupted one, with the macro
+    problem on rank 0 (round robin: the checkpoint is rank 0's alone) or partitioned."""
+    if parallel == "partition" and MPI.COMM_WORLD.size == 1:
+        pytest.skip("on one rank both layouts are the same run")
+    scene = load_scene(GROWTH, {**GROWTH_SMALL, "output.directory": str(shared_tmp), "network.parallel": parallel})
     reference = run_traction(scene, progress=False)
     stop_after(monkeypatch, 2)
     with pytest.raises(KeyboardInterrupt):

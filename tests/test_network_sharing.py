@@ -8,7 +8,7 @@ other summation order)."""
 
 import numpy as np
 import pytest
-from conftest import REPO, stop_after
+from conftest import REPO
 from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError, SceneError
@@ -94,21 +94,10 @@ def test_a_round_robin_run_on_two_ranks_is_the_serial_run(shared_tmp):
     assert 0 < shared["network_kernel_imbalance"] < 1.5
 
 
-def test_a_round_robin_run_resumes_exactly_and_its_errors_end_every_rank(shared_tmp, monkeypatch):
-    """Stopped after 2 of 4 steps (Ctrl-C on rank 0, the only one that steps), resumed on
-    these ranks: the uninterrupted run's numbers.  A run that does not converge (on rank 0,
-    the only one that steps) raises the ConvergenceError on every rank."""
+def test_a_round_robin_run_that_fails_ends_every_rank_with_its_error(shared_tmp):
+    """A run that does not converge (on rank 0, the only one that steps) raises the
+    ConvergenceError on every rank.  (A round-robin run's resume: tests/test_checkpoint.py.)"""
     needs_two_ranks()
-    scene = small(shared_tmp, **{"network.parallel": "round_robin"})
-    reference = run_traction(scene, progress=False)
-    stop_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_traction(scene, progress=False)
-    monkeypatch.undo()
-    resumed = run_traction(scene, progress=False, resume=True)
-    assert resumed["resumed_from_load_factor"] == 0.5
-    for key in EXACT:
-        assert resumed[key] == reference[key], key
     with pytest.raises(ConvergenceError, match="did not converge"):
         run_traction(small(shared_tmp, **{"network.parallel": "round_robin", "loading.steps": 1,
                                           "loading.max_cutbacks": 0, "solver.petsc_options.snes_max_it": 1}),

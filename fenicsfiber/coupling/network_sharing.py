@@ -29,10 +29,6 @@ import numpy as np
 from fenicsfiber.errors import ConvergenceError, SceneError
 from fenicsfiber.networks.model import NetworkConvergenceError, NetworkModel, Report
 
-#: [network] parallel values: how the networks and the macro problem share the ranks.
-PARALLEL = ("partition", "round_robin")
-
-
 class NetworkShare:
     """One rank's share of the points: every ``size``-th, from ``rank`` on, as a NetworkModel."""
 

@@ -21,6 +21,8 @@ from fenicsfiber.provenance import PACKAGE, source_digest
 from fenicsfiber.validation import require_choice, require_int
 
 FIBER_MODELS = {"growth", "delaunay"}
+#: [network] parallel: how a traction run's networks and macro problem share the ranks
+PARALLEL = ("partition", "round_robin")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +46,6 @@ class NetworkSpec:
         from fenicsfiber.networks.placement import PLACEMENTS
 
         require_choice("network.placement", self.placement, PLACEMENTS)
-        from fenicsfiber.coupling.network_sharing import PARALLEL
-
         require_choice("network.parallel", self.parallel, PARALLEL)
         if not isinstance(self.solver, dict) or not isinstance(self.generator, dict):
             raise SceneError("network.solver and network.generator must be tables")

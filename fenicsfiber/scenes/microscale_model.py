@@ -20,9 +20,9 @@ The file is read once, when the scene is: its bytes are what runs and what the s
 fingerprint holds, with the bytes of every module its globals reach once it has run
 (transitively; an import inside a function body is not seen) that is no installed
 package, the standard library or this package: a plug-in split over files next to it
-reuses a saved run only with the same sources of all of them.  Its folder goes first on ``sys.path`` (as a script's does), so
-those files import as they would beside a script.  Its callable and parameters are
-checked then, before anything is built.  A model that is a
+reuses a saved run only with the same sources of all of them.  Its folder goes first on
+``sys.path`` (as a script's does), so those files import as they would beside a script.
+Its callable and parameters are checked then, before anything is built.  A model that is a
 ``RestartableModel`` is checkpointed like the networks; any other runs without
 checkpoints (the runner says so).
 """

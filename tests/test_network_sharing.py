@@ -12,7 +12,8 @@ from conftest import REPO
 from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError, SceneError
-from fenicsfiber.coupling.network_sharing import NetworkShare, _merge, _remote_error, _split, _start, _told
+from fenicsfiber.coupling.network_sharing import (NetworkShare, ShareFailure, SharedNetworkModel, _answer, _merge,
+                                                  _remote_error, _split, _start, _told)
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
@@ -137,3 +138,34 @@ def test_a_share_that_cannot_start_answers_its_failure():
     assert share is None and "network_of_point must index the 2 library networks" in failure.message
     share, failure = _start(1, 2, (CompiledLibrary(networks), fibers, np.array([0, 1, 1]), SolverOptions()))
     assert failure is None and list(share.mine) == [1]
+
+
+def test_ctrl_c_in_a_share_is_answered_and_ends_the_run_as_interrupted():
+    """A rank interrupted while it solves its share answers the gather (rank 0 would else
+    wait in it for ever), and rank 0, told so, raises KeyboardInterrupt: the run ends as
+    interrupted (exit 130), not as an internal error."""
+    networks, _ = generate("growth", 2, seed=9)
+    fibers = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
+    share, _ = _start(0, 1, (CompiledLibrary(networks), fibers, np.array([0, 1, 1]), SolverOptions()))
+
+    def interrupted(command, args):
+        raise KeyboardInterrupt
+
+    share.apply = interrupted
+    answer = _answer(share, "commit", ())
+    assert isinstance(answer, ShareFailure) and answer.interrupted
+
+    class TwoRanks:  # rank 1 answers that it was interrupted
+        size = 2
+
+        def bcast(self, value, root):
+            return value
+
+        def gather(self, value, root):
+            return [value, answer]
+
+    model = SharedNetworkModel(MPI.COMM_SELF, CompiledLibrary(networks), fibers, np.array([0, 1, 1]),
+                               SolverOptions())
+    model.comm = TwoRanks()
+    with pytest.raises(KeyboardInterrupt):
+        model.commit()

@@ -83,9 +83,11 @@ class SharedNetworkModel:
         else:
             answer = _answer(self._local, command, args)
         answers = self.comm.gather(answer, root=0)  # also after a failure here: the others wait in it
-        for rank, value in enumerate(answers):
-            if isinstance(value, ShareFailure):
-                raise RuntimeError(f"network share of rank {rank} failed: {value.message}\n{value.trace}")
+        failures = [(rank, value) for rank, value in enumerate(answers) if isinstance(value, ShareFailure)]
+        if any(value.interrupted for _, value in failures):
+            raise KeyboardInterrupt  # Ctrl-C reached a rank in its share: the run ends as interrupted
+        for rank, value in failures:
+            raise RuntimeError(f"network share of rank {rank} failed: {value.message}\n{value.trace}")
         if command not in ("x", "barely_moved", "committed_fields"):
             self._x = None
         return answers
@@ -166,11 +168,12 @@ class SharedNetworkModel:
 
 
 class ShareFailure:
-    """What a rank answers instead when its share raised."""
+    """What a rank answers instead when its share raised (or was interrupted: Ctrl-C)."""
 
     def __init__(self, err: BaseException):
         self.message = f"{type(err).__name__}: {err}"
         self.trace = traceback.format_exc()
+        self.interrupted = isinstance(err, KeyboardInterrupt)
 
 
 def _start(rank: int, size: int, args):
@@ -184,7 +187,9 @@ def _start(rank: int, size: int, args):
 def _answer(share, command, args):
     try:
         return share.apply(command, args)
-    except Exception as err:  # noqa: BLE001 - told to rank 0, which ends the run on every rank
+    # told to rank 0, which ends the run on every rank; Ctrl-C too: raised here, it would leave
+    # rank 0 waiting in the gather for this rank's answer
+    except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001
         return ShareFailure(err)
 
 

@@ -26,6 +26,10 @@ exit codes: 0 done, 2 bad input (scene, options, files, an output folder that ca
   be written; checked before any solve), 3 no convergence, 130 interrupted (Ctrl-C;
   the last checkpoint is kept), 1 internal error.  Under MPI an error on any rank
   ends every rank with its message.
+ranks: a fiber traction scene gives the same numbers on any rank count (the macro
+  problem on rank 0, the networks solved on every rank: [network] parallel =
+  "round_robin", the default); on many ranks set "partition" (each rank its part of
+  the mesh and its cells' networks), which scales.
 """
 
 

@@ -148,6 +148,16 @@ def test_the_modules_a_plugin_imports_beside_it_are_in_its_spec(tmp_path):
     assert spec.imports[helper] == hashlib.sha256((tmp_path / f"{helper}.py").read_bytes()).hexdigest()[:16]
 
 
+def test_a_plugin_global_whose_attributes_raise_is_no_import(tmp_path):
+    """A lazy proxy in a plug-in's globals (every attribute lookup raises) names no module:
+    the scene parses."""
+    (tmp_path / "lazy.py").write_text("class Lazy:\n    def __getattribute__(self, name):\n"
+                                      "        raise RuntimeError('not loaded')\n\n\nproxy = Lazy()\n\n\n"
+                                      "def make(points):\n    return None\n")
+    spec = parse_scene({**raw(), "microscale": {"model": "lazy.py:make"}}, base=tmp_path).microscale
+    assert spec.imports == {}
+
+
 FRESH_FINGERPRINT = """import json, sys, tomllib
 import mpi4py.MPI
 from fenicsfiber.scenes import parse_scene

@@ -174,8 +174,7 @@ def _local_imports(module: types.ModuleType) -> dict[str, str]:
     pending = [module]
     while pending:
         for value in list(vars(pending.pop()).values()):
-            other = value if isinstance(value, types.ModuleType) else sys.modules.get(
-                str(getattr(value, "__module__", None)))
+            other = _source_module(value)
             if other is None or other.__name__ in found or not _is_users_own(other):
                 continue
             file = str(Path(other.__file__).resolve())
@@ -184,6 +183,17 @@ def _local_imports(module: types.ModuleType) -> dict[str, str]:
             found[other.__name__] = _FILE_DIGESTS[file]
             pending.append(other)
     return dict(sorted(found.items()))
+
+
+def _source_module(value) -> types.ModuleType | None:
+    """``value`` if a module, else the module it (a function, class or instance) comes
+    from, if imported; None for an object whose attribute lookup raises (a lazy proxy)."""
+    if issubclass(type(value), types.ModuleType):  # type(), not isinstance: no attribute lookup
+        return value
+    try:
+        return sys.modules.get(str(getattr(value, "__module__", "")))
+    except Exception:  # noqa: BLE001 - any object may sit in a plug-in's globals
+        return None
 
 
 def _is_users_own(module: types.ModuleType) -> bool:

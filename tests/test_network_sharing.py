@@ -29,6 +29,14 @@ EXACT = ("fa_displacement_mean_um", "fa_principal_stress_nodal_mean_Pa", "fa_pri
          "network_saddle_escapes", "newton_iterations")
 
 
+#: the growth networks' fibers of tests/test_coupling.py
+FIBERS = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
+
+
+def growth_library(count):
+    return CompiledLibrary(generate("growth", count, seed=9)[0])
+
+
 def test_merge_and_split_are_the_per_point_concatenation():
     rng = np.random.default_rng(3)
     sizes = rng.integers(0, 5, 11)
@@ -45,9 +53,7 @@ def test_merge_and_split_are_the_per_point_concatenation():
 def test_shares_answer_what_one_model_of_every_point_answers():
     """Three shares of 13 growth points through a load, a cut-back and a rebase: τ, dτ/dF,
     the iterations and the committed state are those of a single model, bit for bit."""
-    networks, _ = generate("growth", 4, seed=9)
-    library = CompiledLibrary(networks)
-    fibers = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
+    library, fibers = growth_library(4), FIBERS
     options = SolverOptions(stress_rtol=1e-6, max_iterations=300, start="second_iterate")
     assignment = np.arange(13) % 4
     whole = NetworkModel(library, fibers, assignment, options)
@@ -132,11 +138,10 @@ def test_the_other_ranks_end_with_rank_0s_error(err):
 def test_a_share_that_cannot_start_answers_its_failure():
     """Told to rank 0 in the gather the others wait in, not raised on the spot (which would
     leave them waiting)."""
-    networks, _ = generate("growth", 2, seed=9)
-    fibers = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
-    share, failure = _start(0, 2, (CompiledLibrary(networks), fibers, np.array([0, 1, 7]), SolverOptions()))
+    library = growth_library(2)
+    share, failure = _start(0, 2, (library, FIBERS, np.array([0, 1, 7]), SolverOptions()))
     assert share is None and "network_of_point must index the 2 library networks" in failure.message
-    share, failure = _start(1, 2, (CompiledLibrary(networks), fibers, np.array([0, 1, 1]), SolverOptions()))
+    share, failure = _start(1, 2, (library, FIBERS, np.array([0, 1, 1]), SolverOptions()))
     assert failure is None and list(share.mine) == [1]
 
 
@@ -144,9 +149,8 @@ def test_ctrl_c_in_a_share_is_answered_and_ends_the_run_as_interrupted():
     """A rank interrupted while it solves its share answers the gather (rank 0 would else
     wait in it for ever), and rank 0, told so, raises KeyboardInterrupt: the run ends as
     interrupted (exit 130), not as an internal error."""
-    networks, _ = generate("growth", 2, seed=9)
-    fibers = FiberParameters(EfAf=21.2, B=0.2, volume_fraction=0.005, fiber_radius=0.05)
-    share, _ = _start(0, 1, (CompiledLibrary(networks), fibers, np.array([0, 1, 1]), SolverOptions()))
+    library = growth_library(2)
+    share, _ = _start(0, 1, (library, FIBERS, np.array([0, 1, 1]), SolverOptions()))
 
     def interrupted(command, args):
         raise KeyboardInterrupt
@@ -164,8 +168,7 @@ def test_ctrl_c_in_a_share_is_answered_and_ends_the_run_as_interrupted():
         def gather(self, value, root):
             return [value, answer]
 
-    model = SharedNetworkModel(MPI.COMM_SELF, CompiledLibrary(networks), fibers, np.array([0, 1, 1]),
-                               SolverOptions())
+    model = SharedNetworkModel(MPI.COMM_SELF, library, FIBERS, np.array([0, 1, 1]), SolverOptions())
     model.comm = TwoRanks()
     with pytest.raises(KeyboardInterrupt):
         model.commit()

@@ -27,13 +27,18 @@ import traceback
 import numpy as np
 
 from fenicsfiber.errors import ConvergenceError, SceneError
-from fenicsfiber.networks.model import NetworkConvergenceError, NetworkModel, Report
+from fenicsfiber.networks.model import NetworkConvergenceError, NetworkModel, Report, SolverOptions
+
+def share_points(rank: int, size: int, points: int) -> np.ndarray:
+    """The points rank ``rank`` of ``size`` solves: every ``size``-th, from ``rank`` on."""
+    return np.arange(rank, points, size)
+
 
 class NetworkShare:
     """One rank's share of the points: every ``size``-th, from ``rank`` on, as a NetworkModel."""
 
     def __init__(self, rank: int, size: int, library, fibers, network_of_point, options):
-        self.mine = np.arange(rank, len(network_of_point), size)
+        self.mine = share_points(rank, size, len(network_of_point))
         self.model = NetworkModel(library, fibers, np.asarray(network_of_point)[self.mine], options)
 
     def apply(self, command: str, args: tuple):
@@ -66,8 +71,9 @@ class SharedNetworkModel:
     def __init__(self, comm, library, fibers, network_of_point, options):
         self.comm, self.library, self.fibers = comm, library, fibers
         self.network_of_point = np.asarray(network_of_point, np.int64)
-        self._options = options
-        self._call("start", library, fibers, self.network_of_point, options)
+        self._options = options or SolverOptions()
+        self.shares = [share_points(rank, comm.size, self.points) for rank in range(comm.size)]  # points by rank
+        self._call("start", library, fibers, self.network_of_point, self._options)
         sizes = library.ndof[self.network_of_point]
         self.x_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._x = None  # the points' interior positions, gathered when first read after a change
@@ -91,9 +97,6 @@ class SharedNetworkModel:
         if command not in ("x", "barely_moved", "committed_fields"):
             self._x = None
         return answers
-
-    def _shares(self):
-        return [np.arange(rank, self.points, self.comm.size) for rank in range(self.comm.size)]
 
     # --- NetworkModel ---------------------------------------------------------
     @property
@@ -125,7 +128,7 @@ class SharedNetworkModel:
 
     def barely_moved(self, F) -> np.ndarray:
         out = np.zeros(self.points, np.bool_)
-        for mine, part in zip(self._shares(), self._call("barely_moved", np.asarray(F))):
+        for mine, part in zip(self.shares, self._call("barely_moved", np.asarray(F))):
             out[mine] = part
         return out
 
@@ -137,7 +140,7 @@ class SharedNetworkModel:
         report = Report(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
                         np.empty(n, np.bool_))
         lin = None if linearise is None else np.asarray(linearise, np.bool_)
-        for rank, (mine, (t, dt, part, seconds)) in enumerate(zip(self._shares(), self._call("evaluate", F, tangent,
+        for rank, (mine, (t, dt, part, seconds)) in enumerate(zip(self.shares, self._call("evaluate", F, tangent,
                                                                                               lin))):
             tau[mine] = t
             if tangent:
@@ -151,7 +154,7 @@ class SharedNetworkModel:
 
     def committed_fields(self) -> dict:
         parts = self._call("committed_fields")
-        return {name: _merge(self.points, [(mine, *part[name]) for mine, part in zip(self._shares(), parts)])
+        return {name: _merge(self.points, [(mine, *part[name]) for mine, part in zip(self.shares, parts)])
                 for name in parts[0]}
 
     def restore_fields(self, fields) -> None:
@@ -163,7 +166,7 @@ class SharedNetworkModel:
         if self._x is None:
             sizes = np.diff(self.x_ptr)
             parts = self._call("x")
-            self._x = _merge(self.points, [(mine, sizes[mine], x) for mine, x in zip(self._shares(), parts)])[1]
+            self._x = _merge(self.points, [(mine, sizes[mine], x) for mine, x in zip(self.shares, parts)])[1]
         return self._x
 
 

@@ -45,14 +45,14 @@ class NetworkStress(RestartableMicroscaleStress):
 
     def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0,
                  placement: str = "cell", service=None):
-        from fenicsfiber.networks.model import NetworkModel, SolverOptions
+        from fenicsfiber.networks.model import NetworkModel
 
         layout = gauss_points(domain)
         npts = len(layout.reference)
         ids = network_assignment(placement, layout.original, npts, len(library.networks), seed, layout.positions)
         # ``service``: a NetworkService (network_sharing.py) whose ranks solve the networks
         model = (NetworkModel(library, fibers, ids, options) if service is None
-                 else service.model(library, fibers, ids, options or SolverOptions()))
+                 else service.model(library, fibers, ids, options))
         super().__init__(domain, model, matrix, layout)
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
         self._at_saddle = []  # per committed step: networks the saddle escapes left at a saddle
@@ -193,9 +193,9 @@ class NetworkStress(RestartableMicroscaleStress):
 
         if not isinstance(self.model, SharedNetworkModel):
             return {}
-        seconds, ranks = self.model.rank_seconds, len(self.model.rank_seconds)
+        seconds, points = self.model.rank_seconds, np.array([len(share) for share in self.model.shares])
         return {"network_kernel_imbalance": float(seconds.max() / seconds.mean()) if seconds.mean() > 0 else 1.0,
-                "network_points_imbalance": float(-(-self.model.points // ranks) * ranks / max(self.model.points, 1))}
+                "network_points_imbalance": float(points.max() / points.mean()) if points.sum() > 0 else 1.0}
 
     def _over_ranks(self, per_step: list[int]) -> list[int]:
         """A per committed step count (``_regularised``, ``_at_saddle``) summed over the

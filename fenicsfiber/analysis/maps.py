@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from fenicsfiber import jit
 from fenicsfiber.analysis.stress import max_principal
 from fenicsfiber.analysis.traction import KPA_TO_PA, _gather
 
@@ -51,11 +52,10 @@ class TrackedNetworks:
 
     def __init__(self, gel_mesh, material, locations=LOCATIONS):
         import ufl
-        from dolfinx import fem
 
         domain = gel_mesh.mesh
         self.comm, self.material = domain.comm, material
-        X = fem.Expression(ufl.SpatialCoordinate(domain), material.points).eval(domain, material.cells).reshape(-1, 3)
+        X = jit.expression(ufl.SpatialCoordinate(domain), material.points).eval(domain, material.cells).reshape(-1, 3)
         self.points, self.frames = {}, {}
         for name, (x, depth) in locations.items():
             target = np.array([x, gel_mesh.geometry.thickness - depth])

@@ -14,6 +14,7 @@ import numpy as np
 from dolfinx import fem
 from dolfinx.la import InsertMode
 
+from fenicsfiber import jit
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 from fenicsfiber.problem.protocols import QuadraturePointMaterial
 
@@ -43,8 +44,8 @@ class StressSampler:
         centre = np.full((1, 3), 0.5)
         sigma_full, sigma_reduced = problem.cauchy_stress_parts()
         reduced_at = centre if problem.parameters["volumetric_integration"] == "reduced" else self.points
-        self._full = fem.Expression(sigma_full, self.points)
-        self._reduced = fem.Expression(sigma_reduced, reduced_at)
+        self._full = jit.expression(sigma_full, self.points)
+        self._reduced = jit.expression(sigma_reduced, reduced_at)
 
     def gauss(self) -> np.ndarray:
         """σ at the Gauss points: array (owned cells, 8, 3, 3)."""

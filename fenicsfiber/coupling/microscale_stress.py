@@ -37,6 +37,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
+from fenicsfiber import jit
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 from fenicsfiber.problem.protocols import MicroscaleModel, PointFields, RestartableModel
 from fenicsfiber.networks.stress_measures import first_piola
@@ -69,7 +70,7 @@ def gauss_points(domain) -> GaussPoints:
     cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
     original = np.asarray(domain.topology.original_cell_index, np.int64)[cells]
     keys = (original[:, None] * len(reference) + np.arange(len(reference))).ravel()
-    positions = fem.Expression(ufl.SpatialCoordinate(domain), reference).eval(domain, cells).reshape(-1, 3)
+    positions = jit.expression(ufl.SpatialCoordinate(domain), reference).eval(domain, cells).reshape(-1, 3)
     return GaussPoints(reference, cells, original, keys, positions)
 
 
@@ -115,7 +116,7 @@ class MicroscaleStress:
 
     # --- forms ---------------------------------------------------------------
     def forms(self, u, v, du):
-        self._F = fem.Expression(ufl.Identity(3) + ufl.grad(u), self.points)
+        self._F = jit.expression(ufl.Identity(3) + ufl.grad(u), self.points)
         dx = ufl.Measure("dx", domain=self.domain, metadata={"quadrature_degree": FULL_DEGREE})
         i, j, k, l = ufl.indices(4)
         residual = ufl.inner(self._P, ufl.grad(v)) * dx

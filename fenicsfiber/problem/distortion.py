@@ -13,6 +13,8 @@ import ufl
 from dolfinx import fem, mesh as dmesh
 from mpi4py import MPI
 
+from fenicsfiber import jit
+
 #: det F below which a failure message calls the element crushed (a mesh-distortion limit).
 CRUSHED_J = 0.25
 
@@ -25,7 +27,7 @@ class VolumeChange:
         self.cells = np.arange(self.domain.topology.index_map(3).size_local, dtype=np.int32)
         gauss, _ = basix.make_quadrature(basix.CellType.hexahedron, quadrature_degree)
         self.trial = fem.Function(V)
-        self._det = fem.Expression(ufl.det(ufl.Identity(3) + ufl.grad(self.trial)),
+        self._det = jit.expression(ufl.det(ufl.Identity(3) + ufl.grad(self.trial)),
                                    np.vstack([gauss, [[0.5, 0.5, 0.5]]]))
 
     def set_trial(self, x, step=None) -> None:

@@ -33,6 +33,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from fenicsfiber import jit
 from fenicsfiber.errors import SceneError
 from fenicsfiber.problem.convergence import ScaledConvergence
 from fenicsfiber.problem.distortion import CRUSHED_J, VolumeChange
@@ -156,9 +157,9 @@ class HyperelasticProblem:
             residual = residual + continuum
             if jacobian is not None:
                 jacobian = jacobian + ufl.derivative(continuum, self.u, du)
-        self.residual_form = fem.form(residual)
+        self.residual_form = jit.form(residual)
         # quadrature-point stresses are not UFL functions of u: their Jacobian comes with them
-        self.jacobian_form = fem.form(jacobian if jacobian is not None else ufl.derivative(residual, self.u, du))
+        self.jacobian_form = jit.form(jacobian if jacobian is not None else ufl.derivative(residual, self.u, du))
         self._finish_setup(point_loads)
 
     def _finish_setup(self, point_loads):

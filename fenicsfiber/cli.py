@@ -9,7 +9,7 @@ import sys
 import time
 import tomllib
 
-from fenicsfiber.errors import ConvergenceError, SceneError
+from fenicsfiber.errors import ConvergenceError, PluginError, SceneError, Terminated
 
 EPILOG = """output: under the scene's output.directory (default ./results): a traction run in
   <name>_h<thickness>/, a shear run in <name>/, a sweep's table in <name>_sweep/, a fit
@@ -23,9 +23,11 @@ resume: `run --resume` continues from the checkpoint (on any rank count) or reus
   finished runs of the same scene and code (`--rerun`: run all again) and, with
   --resume, continue unfinished ones from their checkpoints.
 exit codes: 0 done, 2 bad input (scene, options, files, an output folder that cannot
-  be written; checked before any solve), 3 no convergence, 130 interrupted (Ctrl-C;
-  the last checkpoint is kept), 1 internal error.  Under MPI an error on any rank
-  ends every rank with its message.
+  be written or is in use by another run; checked before any solve; also a plug-in
+  model that breaks its contract or raises), 3 no convergence, 130 interrupted
+  (Ctrl-C), 143 terminated (SIGTERM, as a scheduler sends at its time limit); both keep
+  the last checkpoint and write <folder>.failed/status.json saying so; 1 internal
+  error.  Under MPI an error on any rank ends every rank with its message.
 ranks: a fiber traction scene gives the same numbers on any rank count (the macro
   problem on rank 0, the networks solved on every rank: [network] parallel =
   "round_robin", the default); on many ranks set "partition" (each rank its part of
@@ -159,11 +161,11 @@ def main(argv=None) -> int:
         return _networks(args)
     interrupted = []
 
-    def on_interrupt(signum, frame):
-        # remembered: PETSc turns an exception raised inside its callbacks into its own
-        # error 101, which would otherwise read as an internal error
+    def on_signal(signum, frame):
+        # remembered: should the exception be turned into another on its way out (by a
+        # library), the run still ends as interrupted or terminated
         interrupted.append(signum)
-        raise KeyboardInterrupt
+        raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
     from fenicsfiber.environment import check_dolfinx
 
@@ -173,31 +175,45 @@ def main(argv=None) -> int:
         print(f"fenicsfiber: {err}", file=sys.stderr)
         return 2
     from mpi4py import MPI
+    from petsc4py import PETSc  # noqa: F401  (initialised first: it installs a SIGTERM handler of its own)
 
     global _fail_comm
     _fail_comm = MPI.COMM_WORLD.Dup()  # its Ibarrier never matches a collective of the run
-    previous = signal.signal(signal.SIGINT, on_interrupt)
+    previous = {signum: signal.signal(signum, on_signal) for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
         _run(args)
+    except PluginError as err:
+        return _fail(f"plug-in model: {err}", 2)
     except SceneError as err:
         return _fail(f"invalid input: {err}", 2)
     except ConvergenceError as err:
         return _fail(str(err), 3)
-    except KeyboardInterrupt:
-        return _fail("interrupted (the last checkpoint, if any, is kept)", 130)
+    except KeyboardInterrupt as err:
+        return _stopped(err, interrupted)
     except OSError as err:  # an output folder that cannot be written, a scene that cannot be read
         where = f": {err.filename}" if err.filename else ""
         return _fail(f"{err.strerror or err}{where}", 2)
     except Exception as err:  # noqa: BLE001 - any other error must still end every rank
         if interrupted:
-            return _fail("interrupted (the last checkpoint, if any, is kept)", 130)
+            return _stopped(None, interrupted)
         import traceback
 
         traceback.print_exc()
         return _fail(f"internal error: {type(err).__name__}: {err}", 1)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     return 0
+
+
+#: Exit codes of a run stopped by a signal (128 + the signal's number, as a shell reports it).
+INTERRUPTED_EXIT, TERMINATED_EXIT = 130, 143
+
+
+def _stopped(err, signals) -> int:
+    if isinstance(err, Terminated) or (err is None and signal.SIGTERM in signals):
+        return _fail("terminated by SIGTERM (the last checkpoint, if any, is kept)", TERMINATED_EXIT)
+    return _fail("interrupted (the last checkpoint, if any, is kept)", INTERRUPTED_EXIT)
 
 
 #: Seconds the ranks wait for each other at a failure before the job is aborted.

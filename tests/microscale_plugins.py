@@ -77,3 +77,24 @@ def too_few(points, G=0.26, nu=0.3):
 
 def refuses(points, G):
     raise ValueError(f"G must be > 0 kPa, got {G}")
+
+
+class Faulty(NumpyNeoHookean):
+    """The demo's law with one fault in ``evaluate`` from the second call on (the first,
+    at F = I, goes through): ``fault`` is "plane" (τ of shape (n, 2, 2)), "none"
+    (returns None) or "raises" (a ValueError of its own)."""
+
+    def __init__(self, points, G, nu, fault):
+        super().__init__(points.count, G, nu)
+        self.fault, self.calls = fault, 0
+
+    def evaluate(self, F, tangent=False, raise_on_failure=True):
+        self.calls += 1
+        tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
+        if self.calls < 2:
+            return tau, sigma, dtau, report
+        if self.fault == "plane":
+            return tau[:, :2, :2], sigma, dtau, report
+        if self.fault == "none":
+            return None
+        raise ValueError("the law's table ends at stretch 1.001")

@@ -158,7 +158,7 @@ def test_help_says_where_output_goes_what_resumes_and_the_exit_codes(tmp_path):
     for command in ("run", "sweep", "compare"):
         text = run_cli(command, "--help", cwd=tmp_path).stdout
         for needle in ("output.directory", "<name>_h<thickness>", ".failed", ".checkpoint", "--resume",
-                       "exit codes", "130 interrupted", "3 no convergence"):
+                       "exit codes", "130 interrupted", "143 terminated", "3 no convergence"):
             assert needle in text, (command, needle)
 
 
@@ -211,20 +211,28 @@ def test_a_killed_growth_run_resumes_to_the_uninterrupted_result(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["growth_h5"]  # no partial, no checkpoint left
 
 
-def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
-    """Ctrl-C ended in a `petsc4py.PETSc.Error: error code 101` traceback."""
+@pytest.mark.parametrize("signum, code, word", [(signal.SIGINT, 130, "interrupted"),
+                                                (signal.SIGTERM, 143, "terminated")])
+def test_a_signal_exits_with_its_code_one_line_and_keeps_the_checkpoint(tmp_path, signum, code, word):
+    """Ctrl-C ended in a `petsc4py.PETSc.Error: error code 101` traceback and status.json
+    said so; SIGTERM (a scheduler's time limit) exited 143 silently and wrote no .failed/."""
     only_rank_zero()
     scene = str(REPO / "demos" / "continuum_sweep.toml")
     args = ["run", scene, "--quiet", "--set", "output.checkpoint_every=1", "--set", "output.pictures=false",
             "--set", f"output.directory='{tmp_path}'"]
     process = start_cli(*args, cwd=tmp_path)
     wait_for_checkpoint(process, tmp_path / "continuum_h10.checkpoint", steps=2)
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signum)
     _, stderr = process.communicate(timeout=120)
-    assert process.returncode == 130, stderr
-    assert "interrupted" in stderr and "Traceback" not in stderr and "PETSC ERROR" not in stderr, stderr
+    assert process.returncode == code, stderr
+    assert word in stderr and "Traceback" not in stderr and "PETSC ERROR" not in stderr, stderr
     assert (tmp_path / "continuum_h10.checkpoint" / "checkpoint.json").exists()
-    assert not (tmp_path / "continuum_h10").exists()
+    assert not (tmp_path / "continuum_h10").exists() and not (tmp_path / "continuum_h10.partial").exists()
+    status = json.loads((tmp_path / "continuum_h10.failed" / "status.json").read_text())
+    assert status["message"].startswith(word) and "error code" not in status["message"]
+    done = run_cli(*args, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / "continuum_h10" / "metrics.json").read_text())["resumed_from_load_factor"] > 0
     done = run_cli(*args, "--resume", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert json.loads((tmp_path / "continuum_h10" / "metrics.json").read_text())["resumed_from_load_factor"] > 0

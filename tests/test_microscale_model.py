@@ -391,3 +391,28 @@ def test_a_trial_value_that_cannot_be_sheared_is_named(monkeypatch):
     with pytest.raises(ConvergenceError, match=r"shear run at microscale.parameters.G = [0-9.]+ failed: Newton did not") as err:
         fit_plugin_parameter(scene, "G")
     assert err.value.last_converged_load == 0.4
+
+
+@pytest.mark.parametrize("fault, message", [
+    ("plane", r"Faulty.evaluate returned τ of shape \(\d+, 2, 2\), expected \(\d+, 3, 3\)"),
+    ("none", r"Faulty.evaluate returned None, expected the tuple"),
+    ("raises", r"Faulty.evaluate raised ValueError: the law's table ends at stretch 1.001 \(at .*microscale_plugins.py:\d+"),
+])
+def test_a_plugin_that_breaks_its_contract_is_named_with_exit_2(tmp_path, fault, message):
+    """Its error came out as `internal error: Error: error code 101` after two tracebacks,
+    status.json keeping only PETSc's stack."""
+    if MPI.COMM_WORLD.rank != 0:
+        pytest.skip("starts its own run from rank 0")
+    import re
+
+    args = [sys.executable, "-m", "fenicsfiber", "run", str(PLUGIN), "--quiet", "--set", f"output.directory='{tmp_path}'",
+            "--set", f"microscale.model='{PLUGINS / 'microscale_plugins.py'}:Faulty'",
+            "--set", f"microscale.parameters.fault='{fault}'"]
+    for key, value in FAST.items():
+        args += ["--set", f"{key}={str(value).lower()}"]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=clean_env())
+    assert done.returncode == 2, done.stderr
+    assert re.search(message, done.stderr) and "Traceback" not in done.stderr and "error code" not in done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
+    status = json.loads((tmp_path / "plugin_h10.failed" / "status.json").read_text())
+    assert re.search(message, status["message"])

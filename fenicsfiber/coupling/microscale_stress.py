@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+import traceback
 
 import basix
 import basix.ufl
@@ -38,11 +39,18 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from fenicsfiber import jit
+from fenicsfiber.errors import PluginError
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
-from fenicsfiber.problem.protocols import MicroscaleModel, PointFields, RestartableModel
+from fenicsfiber.problem.protocols import MicroscaleModel, MicroscaleReport, PointFields, RestartableModel
 from fenicsfiber.networks.stress_measures import first_piola
 
 _log = logging.getLogger(__name__)
+
+
+def _described(value) -> str:
+    if isinstance(value, tuple):
+        return f"a tuple of {len(value)}"
+    return "None" if value is None else f"a {type(value).__name__}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,8 +149,7 @@ class MicroscaleStress:
         self.failures = []
         report = None
         if admissible:
-            tau, dtau, report = self._evaluate(F)
-            self._check_shapes(tau, dtau, report)
+            tau, dtau, report = self._evaluated_or_raised(F)
             self.last_report = report
             self.failures = report.failures + self._unreported(tau, dtau, report.failures)
             self.point_iterations += report.iterations
@@ -173,13 +180,37 @@ class MicroscaleStress:
         self._seconds[2] += time.perf_counter() - started
         return True
 
-    def _check_shapes(self, tau, dtau, report) -> None:
+    def _evaluated_or_raised(self, F):
+        """``_evaluate(F)`` checked against the contract; a model that raised or broke it
+        raises PluginError on every rank (collective), naming the model and what it did."""
+        error = None
+        try:
+            tau, dtau, report = self._evaluate(F)
+            error = self._contract_breach(tau, dtau, report)
+        except PluginError as err:
+            error = str(err)
+        except Exception as err:  # noqa: BLE001 - the model's own error, told to every rank
+            frame = traceback.extract_tb(err.__traceback__)[-1]
+            error = (f"{type(self.model).__name__}.evaluate raised {type(err).__name__}: {err} "
+                     f"(at {frame.filename}:{frame.lineno}, in {frame.name})")
+        errors = self.domain.comm.allgather(error)
+        for rank, message in enumerate(errors):
+            if message is not None:
+                where = f" (on rank {rank})" if self.domain.comm.size > 1 else ""
+                raise PluginError(message + where)
+        return tau, dtau, report
+
+    def _contract_breach(self, tau, dtau, report) -> str | None:
         n = self.model.points
+        if not isinstance(report, MicroscaleReport):
+            return (f"{type(self.model).__name__}.evaluate returned a report of type {type(report).__name__}, "
+                    "expected one with failures and iterations (MicroscaleModel)")
         for name, value, shape in (("τ", tau, (n, 3, 3)), ("dτ/dF", dtau, (n, 3, 3, 3, 3)),
                                    ("report.iterations", report.iterations, (n,))):
             if np.shape(value) != shape:
-                raise ValueError(f"{type(self.model).__name__}.evaluate returned {name} of shape "
-                                 f"{np.shape(value)}, expected {shape} (MicroscaleModel)")
+                return (f"{type(self.model).__name__}.evaluate returned {name} of shape "
+                        f"{np.shape(value)}, expected {shape} (MicroscaleModel)")
+        return None
 
     @staticmethod
     def _unreported(tau, dtau, failures) -> list[tuple[int, float]]:
@@ -193,7 +224,11 @@ class MicroscaleStress:
     # --- what a model with more to say replaces (NetworkStress) -----------------
     def _evaluate(self, F):
         """(τ, dτ/dF, report) of the model at F (points, 3, 3)."""
-        tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False)
+        returned = self.model.evaluate(F, tangent=True, raise_on_failure=False)
+        if not (isinstance(returned, tuple) and len(returned) == 4):
+            raise PluginError(f"{type(self.model).__name__}.evaluate returned {_described(returned)}, expected "
+                              "the tuple (τ, σ, dτ/dF, report) (MicroscaleModel)")
+        tau, _, dtau, report = returned
         return tau, dtau, report
 
     def _counts(self, report) -> list[int]:

@@ -26,7 +26,7 @@ import traceback
 
 import numpy as np
 
-from fenicsfiber.errors import ConvergenceError, SceneError
+from fenicsfiber.errors import ConvergenceError, SceneError, Terminated
 from fenicsfiber.networks.model import NetworkConvergenceError, NetworkModel, Report, SolverOptions
 
 def share_points(rank: int, size: int, points: int) -> np.ndarray:
@@ -90,6 +90,8 @@ class SharedNetworkModel:
             answer = _answer(self._local, command, args)
         answers = self.comm.gather(answer, root=0)  # also after a failure here: the others wait in it
         failures = [(rank, value) for rank, value in enumerate(answers) if isinstance(value, ShareFailure)]
+        if any(value.terminated for _, value in failures):
+            raise Terminated  # SIGTERM reached a rank in its share: the run ends as terminated
         if any(value.interrupted for _, value in failures):
             raise KeyboardInterrupt  # Ctrl-C reached a rank in its share: the run ends as interrupted
         for rank, value in failures:
@@ -177,6 +179,7 @@ class ShareFailure:
         self.message = f"{type(err).__name__}: {err}"
         self.trace = traceback.format_exc()
         self.interrupted = isinstance(err, KeyboardInterrupt)
+        self.terminated = isinstance(err, Terminated)
 
 
 def _start(rank: int, size: int, args):
@@ -265,6 +268,8 @@ def _told(err: BaseException) -> tuple:
         return "scene", str(err), ()
     if isinstance(err, ConvergenceError):
         return "convergence", str(err), (err.last_converged_load,)
+    if isinstance(err, Terminated):
+        return "terminate", "", ()
     if isinstance(err, KeyboardInterrupt):
         return "interrupt", "", ()
     if isinstance(err, OSError):
@@ -277,6 +282,8 @@ def _remote_error(kind: str, message: str, details: tuple) -> BaseException:
         return SceneError(message)
     if kind == "convergence":
         return ConvergenceError(message, *details)
+    if kind == "terminate":
+        return Terminated()
     if kind == "interrupt":
         return KeyboardInterrupt()
     if kind == "os":

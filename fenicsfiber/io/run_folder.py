@@ -17,7 +17,7 @@ import os
 import shutil
 from pathlib import Path
 
-from fenicsfiber.errors import SceneError
+from fenicsfiber.errors import SceneError, Terminated
 from fenicsfiber.io.tables import write_json
 
 
@@ -62,6 +62,15 @@ def replace_folder(src: Path, dst: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def failure_message(kind: type, error: BaseException | None) -> str:
+    """What a failed run's ``status.json`` says of the exception that ended it."""
+    if issubclass(kind, Terminated):
+        return "terminated (SIGTERM); the last checkpoint, if any, is kept"
+    if issubclass(kind, KeyboardInterrupt):
+        return "interrupted (Ctrl-C); the last checkpoint, if any, is kept"
+    return f"{kind.__name__}: {error}"
+
+
 class RunFolder:
     """``with RunFolder(final, comm) as path:`` write into ``path``; kept as ``final`` only
     when the block ends without an exception.  Collective on entry and on success.
@@ -101,7 +110,7 @@ class RunFolder:
             try:
                 status = self.path / "status.json"
                 if not status.exists():
-                    write_json(status, {"converged": False, "message": f"{kind.__name__}: {error}"})
+                    write_json(status, {"converged": False, "message": failure_message(kind, error)})
                 replace_folder(self.path, self.failed)
             except OSError:
                 pass  # the original error is what the user must see

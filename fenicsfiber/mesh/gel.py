@@ -162,12 +162,27 @@ def _add_gel_model(gmsh, geometry: GelGeometry) -> None:
         raise RuntimeError(f"gel mesh ({geometry.layout} layout) has cells {types}, not only hexahedra")
 
 
+def _restore_signal_handlers() -> None:
+    """Gmsh resets SIGINT's and SIGTERM's handlers to the system's default when it starts
+    and stops; the handlers Python believes in (the CLI's: the run ends as interrupted or
+    terminated, its checkpoint kept) are installed again."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(signum)
+            if handler is not None:
+                signal.signal(signum, handler)
+
+
 def _with_gmsh(action):
     import gmsh
 
     started_here = not gmsh.isInitialized()
     if started_here:
         gmsh.initialize(interruptible=False)
+        _restore_signal_handlers()
     gmsh.option.setNumber("General.Terminal", 0)
     gmsh.model.add("gel")
     try:
@@ -176,6 +191,7 @@ def _with_gmsh(action):
         gmsh.model.remove()
         if started_here:
             gmsh.finalize()
+            _restore_signal_handlers()
 
 
 @dataclasses.dataclass

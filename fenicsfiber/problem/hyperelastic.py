@@ -122,6 +122,7 @@ class HyperelasticProblem:
         # the last solve failed on the microscale's accuracy: it stagnated on the stress noise,
         # or its converged state was a saddle of a tangent the material supplied
         self.accuracy_limited = False
+        self._callback_error = None  # raised inside a SNES callback, raised again after the solve
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
@@ -194,8 +195,8 @@ class HyperelasticProblem:
             opts[f"{prefix}{key}"] = value
         snes = PETSc.SNES().create(self.domain.comm)
         snes.setOptionsPrefix(prefix)
-        snes.setFunction(self._assemble_residual, self._b)
-        snes.setJacobian(self._assemble_jacobian, self._A)
+        snes.setFunction(self._guarded(self._assemble_residual, self._poison_residual), self._b)
+        snes.setJacobian(self._guarded(self._assemble_jacobian, self._identity_jacobian), self._A)
         try:
             snes.setFromOptions()
         except PETSc.Error as err:
@@ -205,9 +206,39 @@ class HyperelasticProblem:
         finally:
             for key in self.parameters["petsc_options"]:
                 opts.delValue(f"{prefix}{key}")
-        snes.setConvergenceTest(self._convergence)
-        snes.setLineSearchPreCheck(self._damp_step)
+        snes.setConvergenceTest(self._guarded(self._convergence, self._stop))
+        snes.setLineSearchPreCheck(self._guarded(self._damp_step, lambda x, y: None))
         return snes
+
+    def _guarded(self, callback, on_error):
+        """``callback`` for SNES: an exception raised in it (a plug-in's error, Ctrl-C) is
+        kept and re-raised by ``solve`` once SNES has returned (PETSc would turn it into
+        its own error 101 and print it twice); ``on_error(*args)`` answers SNES instead,
+        so that the solve stops at its next convergence test."""
+        def call(*args):
+            try:
+                if self._callback_error is not None:
+                    return on_error(*args)
+                return callback(*args)
+            except BaseException as err:  # noqa: BLE001 - every one is raised again after the solve
+                self._callback_error = err
+                return on_error(*args)
+
+        return call
+
+    @staticmethod
+    def _poison_residual(snes, x, b):
+        b.set(np.nan)
+
+    @staticmethod
+    def _identity_jacobian(snes, x, A, P):
+        A.zeroEntries()
+        A.shift(1.0)
+        A.assemble()
+
+    @staticmethod
+    def _stop(snes, it, norms):
+        return PETSc.SNES.ConvergedReason.DIVERGED_USER
 
     def _set_state(self, x):
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -345,7 +376,18 @@ class HyperelasticProblem:
         return converged, iterations, norm
 
     def _newton(self) -> tuple[bool, int, float]:
-        self._snes.solve(None, self._x)
+        self._callback_error = None
+        try:
+            self._snes.solve(None, self._x)
+        except PETSc.Error as err:
+            # a signal that reached a callback outside the guard: petsc4py chains its exception
+            if self._callback_error is None and err.__cause__ is None:
+                raise
+            self._callback_error = self._callback_error or err.__cause__
+        if self._callback_error is not None:
+            error, self._callback_error = self._callback_error, None
+            self._set_state(self._x)
+            raise error
         reason = self._snes.getConvergedReason()
         norm = self._snes.getFunctionNorm()
         if reason == PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_NANORINF:

@@ -59,6 +59,7 @@ class UFLStress(Protocol):
         """First Piola–Kirchhoff stress (kPa) as a UFL expression of F."""
 
 
+@runtime_checkable
 class MicroscaleReport(Protocol):
     """What a ``MicroscaleModel.evaluate`` says besides its stresses."""
 

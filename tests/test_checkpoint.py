@@ -117,3 +117,72 @@ def test_growth_resumed_equals_uninterrupted(shared_tmp, monkeypatch, parallel):
                            "networks_regularised_max_fraction", "networks_at_saddle_max_fraction",
                            "networks_at_saddle_last_fraction"):
         assert relative(resumed[key], reference[key]) <= 1e-10 if reference[key] else resumed[key] == 0, key
+
+
+def truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def overwrite_random(path):
+    path.write_bytes(np.random.default_rng(1).bytes(300))
+
+
+@pytest.mark.parametrize("name, damage, message", [
+    ("nodes.0.npz", truncate, "nodes.0.npz does not match its checksum"),
+    ("checkpoint.json", overwrite_random, "checkpoint.json cannot be read"),
+    ("checkpoint.json", lambda path: path.write_text(""), "checkpoint.json cannot be read"),
+])
+def test_a_corrupt_checkpoint_is_refused_by_name_and_left_in_place(shared_tmp, monkeypatch, name, damage, message):
+    """A truncated points/nodes file or a bad checkpoint.json ended in BadZipFile,
+    JSONDecodeError or a pickle error: exit 1 and no file named."""
+    scene = load_scene(SWEEP, {**COARSE, "loading.steps": 4, "output.directory": str(shared_tmp)})
+    stop_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_traction(scene, progress=False)
+    monkeypatch.undo()
+    damaged = shared_tmp / "continuum_h10.checkpoint" / name
+    if MPI.COMM_WORLD.rank == 0:
+        damage(damaged)
+    MPI.COMM_WORLD.barrier()
+    before = damaged.read_bytes()
+    with pytest.raises(SceneError, match=f"is corrupt: {message}.*left as it is"):
+        run_traction(scene, progress=False, resume=True)
+    assert damaged.read_bytes() == before  # refused, not removed
+    if MPI.COMM_WORLD.rank == 0:
+        assert not (shared_tmp / "continuum_h10.lock").exists()
+
+
+def test_a_checkpoint_left_halfway_through_its_swap_is_resumed(shared_tmp, monkeypatch, capfd):
+    """Killed between the two renames of the checkpoint's swap, only
+    <folder>.checkpoint.replaced was left, and --resume quietly started from load 0."""
+    scene = load_scene(SWEEP, {**COARSE, "loading.steps": 4, "output.directory": str(shared_tmp)})
+    stop_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_traction(scene, progress=False)
+    monkeypatch.undo()
+    checkpoint = shared_tmp / "continuum_h10.checkpoint"
+    if MPI.COMM_WORLD.rank == 0:
+        checkpoint.rename(checkpoint.with_name(checkpoint.name + ".replaced"))
+    MPI.COMM_WORLD.barrier()
+    capfd.readouterr()
+    resumed = run_traction(scene, progress=False, resume=True)
+    assert resumed["resumed_from_load_factor"] == 0.5
+    if MPI.COMM_WORLD.rank == 0:
+        assert "resuming at load factor 0.5" in capfd.readouterr().err
+    # nothing to resume: said so
+    shutil.rmtree(shared_tmp / "continuum_h10", ignore_errors=True) if MPI.COMM_WORLD.rank == 0 else None
+    MPI.COMM_WORLD.barrier()
+    run_traction(scene, progress=False, resume=True)
+    if MPI.COMM_WORLD.rank == 0:
+        assert "no checkpoint to resume, starting from load 0" in capfd.readouterr().err
+    # finished results of the same scene and code: reused, and said so
+    from fenicsfiber.scenes.runner import run_scene
+
+    again = run_scene(scene, progress=False, resume=True)
+    assert again["wall_time_s"] == MPI.COMM_WORLD.bcast(
+        json.loads((shared_tmp / "continuum_h10" / "metrics.json").read_text())["wall_time_s"]
+        if MPI.COMM_WORLD.rank == 0 else None)
+    if MPI.COMM_WORLD.rank == 0:
+        assert f"reusing the finished results in continuum_h10 (scene fingerprint {scene.fingerprint})" in \
+            capfd.readouterr().err

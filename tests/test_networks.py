@@ -144,10 +144,53 @@ def test_library_round_trip(tmp_path):
     nets = [boundary_only_network(rng, 5), boundary_only_network(rng, 7)]
     path = save_library(tmp_path / "lib.npz", nets, "test", {"fibers": [5, 7]}, seed=4)
     loaded, meta = load_library(path)
+    digest = meta.pop("sha256")
     assert meta == {"generator": "test", "parameters": {"fibers": [5, 7]}, "seed": 4, "count": 2}
+    assert len(digest) == 64 and int(digest, 16) >= 0
     for a, b in zip(nets, loaded):
         assert np.array_equal(a.nodes, b.nodes) and np.array_equal(a.fibers, b.fibers)
     assert not list(tmp_path.glob("*.tmp*"))
+    # one node moved, the metadata kept: the checksum tells
+    with np.load(path) as data:
+        arrays = dict(data)
+    arrays["nodes_1"] = arrays["nodes_1"].copy()
+    arrays["nodes_1"][0, 0] += 1e-12
+    np.savez(tmp_path / "edited.npz", **arrays)
+    from fenicsfiber.networks.network import CorruptLibrary
+
+    with pytest.raises(CorruptLibrary, match="do not match the checksum"):
+        load_library(tmp_path / "edited.npz")
+
+
+def truncated(path):
+    path.write_bytes(path.read_bytes()[:200])
+
+
+def other_arrays(path):
+    np.savez(path, nodes=np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("damage", [truncated, lambda path: path.write_bytes(b""), other_arrays])
+def test_a_corrupt_cached_library_is_generated_again(tmp_path, monkeypatch, caplog, damage):
+    """A truncated, emptied or foreign library in $FENICSFIBER_CACHE failed every later run
+    (BadZipFile, EOFError, KeyError 'metadata') and was never generated again."""
+    from mpi4py import MPI
+
+    from fenicsfiber.scenes.fiber_model import NetworkSpec, cached_library
+
+    monkeypatch.setenv("FENICSFIBER_CACHE", str(tmp_path))
+    from fenicsfiber.networks.library import generator_parameters
+
+    spec = NetworkSpec(count=3, seed=5, generator=generator_parameters("delaunay", {}))
+    first = cached_library("delaunay", spec, MPI.COMM_SELF)
+    (path,) = (tmp_path / "networks").glob("delaunay-*.npz")
+    good = path.read_bytes()
+    damage(path)
+    with caplog.at_level("WARNING", logger="fenicsfiber.scenes.fiber_model"):
+        again = cached_library("delaunay", spec, MPI.COMM_SELF)
+    assert str(path) in caplog.text and "generating it again" in caplog.text
+    assert path.read_bytes() == good  # the same seeded library, whole
+    assert len(again.networks) == len(first.networks) == 3
 
 
 def test_kernel_imports_no_dolfinx():

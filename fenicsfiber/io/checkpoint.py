@@ -11,25 +11,29 @@ and takes its own keys, ghosts included.
 
 The folder ``<run folder>.checkpoint`` is written as a whole (staged, then swapped in)
 and carries the scene fingerprint: a resume from a checkpoint of other physics or
-other code is refused.
+other code is refused.  ``checkpoint.json`` (written last) holds the sha256 of every
+``.npz``: a truncated, overwritten or unreadable file is refused by name, and the
+checkpoint is left in place.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import zipfile
 import shutil
 from pathlib import Path
 
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.io.run_folder import RunFolder, collective
+from fenicsfiber.io.run_folder import RunFolder, collective, finish_interrupted_swap
 from fenicsfiber.io.tables import write_json
 from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
 from fenicsfiber.problem.protocols import RestartableMaterial
 
-FORMAT = 1
+FORMAT = 2  # 2: checksums of the .npz files
 
 
 def node_keys(V) -> np.ndarray:
@@ -97,6 +101,14 @@ def _load_keyed(files, keys: np.ndarray) -> dict:
             d.close()
 
 
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 class Checkpoint:
     """The checkpoint folder of one run (``run_folder.checkpoint``)."""
 
@@ -106,11 +118,14 @@ class Checkpoint:
 
     @property
     def exists(self) -> bool:
+        """Whether there is a checkpoint (collective), after finishing a swap of it that a
+        kill left halfway (``run_folder.finish_interrupted_swap``)."""
+        collective(self.comm, finish_interrupted_swap, self.path)
         return self.comm.bcast((self.path / "checkpoint.json").exists() if self.comm.rank == 0 else None, root=0)
 
     def save(self, problem, path: LoadPath, steps: int) -> None:
         """Collective: the state after the last converged step of ``path``."""
-        with RunFolder(self.path, self.comm, keep_failed=False) as staging:
+        with RunFolder(self.path, self.comm, keep_failed=False, lock=False) as staging:  # the run's lock
             self._write(staging, problem, path, steps)
 
     def _write(self, staging: Path, problem, path: LoadPath, steps: int) -> None:
@@ -122,38 +137,76 @@ class Checkpoint:
         if path.u_previous is not None:
             u_fields["u_previous"] = (np.full(owned, bs), path.u_previous[:owned * bs].copy())
         material, counters = problem.material, None
-        _save_keyed(staging / f"nodes.{comm.rank}.npz", keys, u_fields)
+        written = [staging / f"nodes.{comm.rank}.npz"]
+        _save_keyed(written[0], keys, u_fields)
         if isinstance(material, RestartableMaterial):
             fields, counters = material.committed_state()
-            _save_keyed(staging / f"points.{comm.rank}.npz", material.point_keys, fields)
-        comm.barrier()
+            written.append(staging / f"points.{comm.rank}.npz")
+            _save_keyed(written[-1], material.point_keys, fields)
+        checksums = {path.name: _sha256(path) for path in written}
+        checksums = {k: v for part in comm.gather(checksums, root=0) or [] for k, v in part.items()}
         meta = {"format": FORMAT, "scene_fingerprint": self.fingerprint, "ranks": comm.size, "steps": steps,
                 "load": path.load, "increment": path.increment, "previous_increment": path.previous_increment,
                 "has_previous": path.u_previous is not None,
-                "history": [dataclasses.asdict(r) for r in path.history], "material_counters": counters}
+                "history": [dataclasses.asdict(r) for r in path.history], "material_counters": counters,
+                "sha256": checksums}
         if comm.rank == 0:
             write_json(staging / "checkpoint.json", meta)  # last: a folder without it is incomplete
 
     def load(self, problem) -> LoadPath:
         """Restore ``problem`` (u, material) and return the load path to continue.
         Collective; SceneError if the checkpoint was made by other physics or code."""
-        meta = self.comm.bcast(json.loads((self.path / "checkpoint.json").read_text())
-                               if self.comm.rank == 0 else None, root=0)
+        meta = self.comm.bcast(self._checked() if self.comm.rank == 0 else None, root=0)
+        if isinstance(meta, SceneError):
+            raise meta
         if meta.get("format") != FORMAT or meta.get("scene_fingerprint") != self.fingerprint:
             raise SceneError(f"the checkpoint {self.path} was made by another scene or code version "
                              f"(fingerprint {meta.get('scene_fingerprint')}, this run {self.fingerprint}); "
                              "run without --resume to start again")
         V, ranks = problem.V, meta["ranks"]
-        values = _load_keyed([self.path / f"nodes.{r}.npz" for r in range(ranks)], node_keys(V))
+        values = self._load_keyed([self.path / f"nodes.{r}.npz" for r in range(ranks)], node_keys(V))
         problem.u.x.array[:] = values["u"][1]
         material = problem.material
         if isinstance(material, RestartableMaterial):
-            fields = _load_keyed([self.path / f"points.{r}.npz" for r in range(ranks)], material.point_keys)
+            fields = self._load_keyed([self.path / f"points.{r}.npz" for r in range(ranks)], material.point_keys)
             material.restore_committed(fields, meta["material_counters"])
         return LoadPath(load=meta["load"], increment=meta["increment"],
                         previous_increment=meta["previous_increment"],
                         u_previous=values["u_previous"][1] if meta["has_previous"] else None,
                         history=[LoadStepResult(**r) for r in meta["history"]])
+
+    def _corrupt(self, what: str) -> SceneError:
+        return SceneError(f"the checkpoint {self.path} is corrupt: {what}; it is left as it is (run without "
+                          "--resume to start again, which replaces it)")
+
+    def _checked(self) -> dict | SceneError:
+        """checkpoint.json, with every file it names matching its checksum (rank 0)."""
+        meta_path = self.path / "checkpoint.json"
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError) as err:
+            return self._corrupt(f"{meta_path.name} cannot be read ({err})")
+        if not isinstance(meta, dict):
+            return self._corrupt(f"{meta_path.name} holds no JSON object")
+        if meta.get("format") != FORMAT:
+            return meta  # refused as another code version by the caller
+        for name, digest in (meta.get("sha256") or {}).items():
+            path = self.path / name
+            try:
+                actual = _sha256(path)
+            except OSError as err:
+                return self._corrupt(f"{name} cannot be read ({err.strerror or err})")
+            if actual != digest:
+                return self._corrupt(f"{name} does not match its checksum (truncated or overwritten)")
+        return meta
+
+    def _load_keyed(self, files, keys):
+        try:
+            return _load_keyed(files, keys)
+        except SceneError:
+            raise  # keys it lacks: a checkpoint of another mesh
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+            raise self._corrupt(f"its arrays cannot be read ({type(err).__name__}: {err})") from None
 
     def remove(self) -> None:
         collective(self.comm, shutil.rmtree, self.path, True)

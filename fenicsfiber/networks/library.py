@@ -16,7 +16,7 @@ from fenicsfiber.networks.generators import (
     growth_network,
 )
 from fenicsfiber.networks.measures import orientation_tensor
-from fenicsfiber.networks.network import Network, load_library, save_library
+from fenicsfiber.networks.network import CorruptLibrary, Network, load_library, save_library
 from fenicsfiber.validation import require_int
 
 #: kind → (generator, its default parameters, their check)
@@ -80,9 +80,11 @@ def read_library(path: str | Path) -> tuple[list[Network], dict]:
         raise SceneError(f"library file {path} is a directory, not a network library (.npz)")
     try:
         return load_library(path)
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError):
+    except CorruptLibrary as err:
+        raise SceneError(f"{path} is corrupt: {err}") from None
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
         raise SceneError(f"{path} is not a network library (an .npz written by `fenicsfiber networks "
-                         "generate`)") from None
+                         f"generate`; reading it: {type(err).__name__}: {err})") from None
     except KeyError as err:
         raise SceneError(f"{path} is an .npz but not a fenicsfiber network library (no {err})") from None
 

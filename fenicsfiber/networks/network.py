@@ -8,6 +8,7 @@ seed next to the arrays, so a library can be regenerated and checked.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -70,13 +71,29 @@ class Network:
         return degree[~self.boundary]
 
 
+class CorruptLibrary(ValueError):
+    """A library file whose arrays do not match the checksum its metadata holds."""
+
+
+def arrays_digest(arrays: dict) -> str:
+    """sha256 over the arrays' names, dtypes, shapes and bytes (in name order)."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}:{value.dtype.str}:{value.shape};".encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
+
+
 def save_library(path: str | Path, networks: list[Network], generator: str, parameters: dict, seed: int) -> Path:
-    """Write a library (npz) with its provenance; written to a temporary name first."""
+    """Write a library (npz) with its provenance and the checksum of its arrays; written
+    to a temporary name first."""
     path = Path(path)
     arrays = {}
     for i, net in enumerate(networks):
         arrays[f"nodes_{i}"], arrays[f"fibers_{i}"], arrays[f"boundary_{i}"] = net.nodes, net.fibers, net.boundary
-    meta = {"generator": generator, "parameters": parameters, "seed": seed, "count": len(networks)}
+    meta = {"generator": generator, "parameters": parameters, "seed": seed, "count": len(networks),
+            "sha256": arrays_digest(arrays)}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")  # per writer: jobs may share a cache
     try:
@@ -88,9 +105,13 @@ def save_library(path: str | Path, networks: list[Network], generator: str, para
 
 
 def load_library(path: str | Path) -> tuple[list[Network], dict]:
-    """(networks, metadata) from a library file."""
+    """(networks, metadata) from a library file; CorruptLibrary where its arrays do not
+    match the checksum in its metadata (libraries written before it had none)."""
     with np.load(Path(path)) as data:
         meta = json.loads(str(data["metadata"]))
-        networks = [Network(data[f"nodes_{i}"], data[f"fibers_{i}"], data[f"boundary_{i}"])
-                    for i in range(meta["count"])]
+        arrays = {name: data[name] for name in data.files if name != "metadata"}
+    if "sha256" in meta and arrays_digest(arrays) != meta["sha256"]:
+        raise CorruptLibrary("its arrays do not match the checksum in its metadata")
+    networks = [Network(arrays[f"nodes_{i}"], arrays[f"fibers_{i}"], arrays[f"boundary_{i}"])
+                for i in range(meta["count"])]
     return networks, meta

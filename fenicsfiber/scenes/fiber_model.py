@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import os
 from pathlib import Path
 
@@ -23,6 +24,8 @@ from fenicsfiber.validation import require_choice, require_int
 FIBER_MODELS = {"growth", "delaunay"}
 #: [network] parallel: how a traction run's networks and macro problem share the ranks
 PARALLEL = ("partition", "round_robin")
+
+_log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,18 +110,40 @@ def cached_library(kind: str, spec: NetworkSpec, comm):
     key = json.dumps({"type": kind, "count": spec.count, "seed": spec.seed, "generator": spec.generator,
                       "code": generator_code}, sort_keys=True)
     path = cache_dir() / "networks" / f"{kind}-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
-    error = None
-    if comm.rank == 0 and not path.exists():
+    error = networks = None
+    if comm.rank == 0:
         try:
-            generate_library(kind, spec.count, spec.seed, path, **spec.generator)
+            networks = _valid_cached(path)
+            if networks is None:
+                generate_library(kind, spec.count, spec.seed, path, **spec.generator)
         except (SceneError, OSError) as err:  # told to every rank, which would else wait for ever
             error = (type(err), str(err))
     error = comm.bcast(error, root=0)
     if error is not None:
         kind_, message = error
         raise (SceneError if kind_ is SceneError else OSError)(f"network library {path}: {message}")
-    networks, _ = load_library(path)
+    if networks is None:
+        networks, _ = load_library(path)
     return CompiledLibrary(networks)
+
+
+def _valid_cached(path: Path):
+    """The networks of the cached library file, or None where there is none or it is
+    corrupt (truncated, emptied, other arrays, no checksum): then it is removed, with a
+    warning, to be generated again."""
+    from fenicsfiber.networks.library import read_library
+
+    if not path.exists():
+        return None
+    try:
+        networks, meta = read_library(path)
+        if "sha256" not in meta:
+            raise SceneError(f"{path} has no checksum")
+        return networks
+    except SceneError as err:
+        _log.warning("network library cache: %s; generating it again", err)
+        path.unlink(missing_ok=True)
+        return None
 
 
 def network_material(scene, domain, service=None):

@@ -25,6 +25,7 @@ from fenicsfiber.io.run_folder import RunFolder, folder_name
 from fenicsfiber.provenance import code_version
 from fenicsfiber.scenes.comparison import comparison_plan, comparison_table, saved_runs, stiffness_curves, summarise
 from fenicsfiber.scenes.schema import FocalAdhesionLoading
+from fenicsfiber.scenes.runner import read_saved
 
 #: Thicknesses of the paper's map figures (Figs 3, 4, 7), µm.
 MAP_THICKNESSES = (10.0, 30.0, 50.0)
@@ -66,12 +67,24 @@ def _choice_studies(paths) -> list[dict] | SceneError:
     return studies
 
 
+def _arrays(path: Path) -> dict:
+    """The arrays of a saved run's .npz, or a SceneError naming the file and what is wrong."""
+    import zipfile
+
+    try:
+        with np.load(path) as data:
+            return dict(data)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise SceneError(f"{path} cannot be read ({err or type(err).__name__}); run that scene again "
+                         "(`fenicsfiber compare --rerun`)") from None
+
+
 def _shear_curves(scenes) -> dict | SceneError:
     """label → (γ, τ Pa) of each shear scene's saved run (or the error naming a missing one)."""
     curves = {}
     for scene in scenes:
         path = scene.output_dir / folder_name(scene.name) / "shear_curve.json"
-        saved = json.loads(path.read_text()) if path.exists() else {}
+        saved = read_saved(path) or {}
         if saved.get("scene_fingerprint") != scene.fingerprint:
             return SceneError(f"scene {scene.name!r}: no shear run with this physics and code "
                               f"(run `fenicsfiber run` on it first)")
@@ -123,7 +136,7 @@ class _Page:
 
     def _maps_of(self, predicate) -> dict:
         """(scene name, h) → saved maps for the map thicknesses."""
-        return {(scene.name, h): dict(np.load(self.folders[scene.name, h] / "maps.npz"))
+        return {(scene.name, h): _arrays(self.folders[scene.name, h] / "maps.npz")
                 for scene, hs, _ in self.runs if predicate(scene) for h in hs if h in MAP_THICKNESSES}
 
     # --- sections ---------------------------------------------------------------------
@@ -238,7 +251,7 @@ class _Page:
             if scene.fibers is None:
                 continue
             h = min(hs)
-            saved = dict(np.load(self.folders[scene.name, h] / "networks.npz"))
+            saved = _arrays(self.folders[scene.name, h] / "networks.npz")
             EfAf, B = float(saved["EfAf"]), float(saved["B"])
             views, rows, movies = {}, [], []
             for name in sorted({k.split("_")[0] for k in saved if k.endswith("_reference")}):

@@ -22,7 +22,7 @@ from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.checkpoint import Checkpoint
-from fenicsfiber.io.run_folder import RunFolder, folder_name
+from fenicsfiber.io.run_folder import FolderLock, RunFolder, folder_name
 from fenicsfiber.io.tables import write_csv, write_json
 from fenicsfiber.problem.hyperelastic import HyperelasticProblem
 from fenicsfiber.problem.load_stepping import LoadPath, solve_load_path
@@ -112,11 +112,21 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool
 
 def _run_traction(scene, comm, progress, resume, service=None) -> dict:
     final = scene.output_dir / folder_name(scene.name, scene.geometry.thickness)
-    checkpoint = Checkpoint(final, scene.fingerprint, comm)
-    with RunFolder(final, comm) as out:  # writable, checked before anything is built
-        metrics = _traction(scene, comm, progress, out, checkpoint, resume and checkpoint.exists, service)
-    checkpoint.remove()
+    with FolderLock(final, comm):  # one run at a time in the folder and its checkpoint
+        checkpoint = Checkpoint(final, scene.fingerprint, comm)
+        with RunFolder(final, comm, lock=False) as out:  # writable, checked before anything is built
+            found = checkpoint.exists if resume else False
+            if resume and not found:
+                _say(comm, f"{final.name}: no checkpoint to resume, starting from load 0")
+            metrics = _traction(scene, comm, progress, out, checkpoint, found, service)
+        checkpoint.remove()
     return metrics
+
+
+def _say(comm, message: str) -> None:
+    """A line for the user on stderr (rank 0): what a resume found."""
+    if comm.rank == 0:
+        print(f"fenicsfiber: {message}", file=sys.stderr, flush=True)
 
 
 def _traction(scene, comm, progress, out, checkpoint, resume, service=None) -> dict:
@@ -135,6 +145,9 @@ def _traction(scene, comm, progress, out, checkpoint, resume, service=None) -> d
     every = outputs.checkpoint_every if restartable else 0
     path = checkpoint.load(problem) if resume and restartable else LoadPath()
     resumed_from = path.load
+    if resume and restartable:
+        _say(comm, f"{out.name[:-len('.partial')]}: resuming at load factor {path.load:.6g} "
+                   f"({len(path.history)} load steps done)")
     sampler = writer = None
     if outputs.stress:
         from fenicsfiber.analysis.stress import StressSampler
@@ -257,6 +270,9 @@ def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, resume: bool = 
     reuse gives."""
     saved = saved_metrics(scene, comm) if reuse else None
     if saved is not None:
+        if resume:
+            _say(comm, f"reusing the finished results in {folder_name(scene.name, scene.geometry.thickness)} "
+                       f"(scene fingerprint {scene.fingerprint})")
         return saved
     return comm.bcast(run_traction(scene, comm, progress, resume), root=0)
 
@@ -265,12 +281,27 @@ def saved_metrics(scene, comm=MPI.COMM_WORLD) -> dict | None:
     """The finished traction run's saved metrics if the same physics and code made them
     (fingerprint), else None; read on rank 0, the same on every rank."""
     path = scene.output_dir / folder_name(scene.name, scene.geometry.thickness) / "metrics.json"
-    saved = None
-    if comm.rank == 0 and path.exists():
-        saved = json.loads(path.read_text())
-        if not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
-            saved = None
+    saved = read_saved(path) if comm.rank == 0 else None
+    if saved is not None and not (saved.get("converged") and saved.get("scene_fingerprint") == scene.fingerprint):
+        saved = None
     return comm.bcast(saved, root=0)
+
+
+def read_saved(path) -> dict | None:
+    """A finished run's saved JSON (metrics, shear curve), or None where there is none
+    or it cannot be read: a corrupt file is a run that is not there (said once, with the
+    file and what is wrong), which a rerun replaces."""
+    try:
+        saved = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as err:
+        _log.warning("%s cannot be read (%s): taken as no finished run", path, err)
+        return None
+    if not isinstance(saved, dict):
+        _log.warning("%s holds no JSON object: taken as no finished run", path)
+        return None
+    return saved
 
 
 def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:

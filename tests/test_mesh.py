@@ -22,6 +22,11 @@ def test_tag_counts_and_one_element_through_width(thickness):
     for name, count in expected.items():
         assert owned_count(gel, 2, gel.facet_tags.find(FACET_TAGS[name])) == count, name
     assert gel.mesh.topology.index_map(3).size_global == nx * ny
+    from fenicsfiber.mesh.gel import estimated_size
+
+    # the estimate that guards memory counts the same cells without making the mesh
+    cells, nodes = estimated_size(g)
+    assert cells == nx * ny and nodes == gel.mesh.geometry.index_map().size_global
     z = gel.mesh.geometry.x[:, 2]
     assert np.all(np.isclose(z, 0.0) | np.isclose(z, g.width))
     assert np.isclose(gel.mesh.comm.allreduce(gel.mesh.geometry.x[:, 1].max(), op=MPI.MAX), thickness)
@@ -141,3 +146,51 @@ def test_local_layout_keeps_the_tensor_layouts_refined_elements_and_drops_far_on
     cells = [gel.mesh.topology.index_map(3).size_global for gel in (tensor, local)]
     assert cells[1] < 0.5 * cells[0]
     assert corner_jacobians(local).min() > 0.25
+
+
+@pytest.mark.parametrize("kwargs", [{"growth_rate": 1.0}, {"growth_rate": 2.0, "thickness": 77.0},
+                                    {"layout": "local", "thickness": 200.0}, {"thickness": 1e4}])
+def test_the_size_estimate_counts_the_node_lines(kwargs):
+    """Counted without making them: the tensor layout's cells exactly, the local layout's
+    at most."""
+    from fenicsfiber.mesh.gel import estimated_size
+
+    g = GelGeometry(**kwargs)
+    x, y = gel_node_coordinates(g)
+    assert estimated_size(g) == ((len(x) - 1) * (len(y) - 1), 2 * len(x) * len(y))
+    if g.layout == "local":
+        assert build_gel_mesh(g).mesh.topology.index_map(3).size_global < estimated_size(g)[0]
+
+
+@pytest.mark.parametrize("field, value", [("fine_size", 1e-4), ("thickness", 1e6)])
+def test_a_mesh_too_large_for_memory_is_refused_before_meshing(field, value):
+    """fine_size = 1e-4 µm printed nothing while memory grew by 30 MB/s; thickness = 1e6 µm
+    spent over 300 s grading its layers, silently."""
+    from fenicsfiber.mesh.gel import BYTES_PER_CELL, check_mesh_size
+
+    g = GelGeometry(**{field: value})
+    import re
+
+    with pytest.raises(SceneError, match=rf"about [\d.e+]+ cells .*GB are available.*"
+                                         rf"{re.escape(f'geometry.{field} = {value:g}')}"):
+        check_mesh_size(g, BYTES_PER_CELL["continuum"])
+    cells, _ = check_mesh_size(GelGeometry(), BYTES_PER_CELL["continuum"])
+    assert cells == 826
+    # what fits in one machine's memory and not in a tenth of it
+    with pytest.raises(SceneError):
+        check_mesh_size(GelGeometry(thickness=1e4), BYTES_PER_CELL["continuum"], available=1e9)
+    assert check_mesh_size(GelGeometry(thickness=1e4), BYTES_PER_CELL["continuum"], available=1e10)[0] == 148326
+
+
+def test_a_large_mesh_says_its_size_before_it_is_made(capfd):
+    """geometry.thickness = 1e4 µm was still in Newton after 120 s, with no word on the mesh."""
+    from conftest import REPO
+    from fenicsfiber.scenes import load_scene
+    from fenicsfiber.scenes.runner import _check_mesh
+
+    scene = load_scene(REPO / "demos" / "continuum_sweep.toml", {"geometry.thickness": 1e4})
+    _check_mesh(scene, MPI.COMM_WORLD)
+    err = capfd.readouterr().err
+    assert ("continuum_h10000: a large gel mesh, about 148326 cells" in err) == (MPI.COMM_WORLD.rank == 0)
+    _check_mesh(load_scene(REPO / "demos" / "continuum_sweep.toml"), MPI.COMM_WORLD)
+    assert "large gel mesh" not in capfd.readouterr().err

@@ -20,6 +20,7 @@ holds (n + 1) × 2 nodes.
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -99,12 +100,81 @@ def _graded(start: float, stop: float, fine: float, coarse: float, rate: float) 
     span = stop - start
     if span <= 0.0:
         return np.array([start])
-    sizes, size = [], fine
-    while sum(sizes) < span - 1e-12:
+    sizes, size, total = [], fine, 0.0
+    while total < span - 1e-12:  # the running total: linear in the layer count
         size = min(size * rate, coarse)
         sizes.append(size)
-    sizes = np.asarray(sizes) * (span / sum(sizes))
+        total += size
+    sizes = np.asarray(sizes) * (span / total)
     return start + np.concatenate([[0.0], np.cumsum(sizes)])
+
+
+def _uniform_count(span: float, size: float) -> int:
+    return max(1, int(np.ceil(span / size - 1e-9)))
+
+
+def _graded_count(span: float, fine: float, coarse: float, rate: float) -> int:
+    """How many intervals ``_graded`` makes over ``span`` (without making them)."""
+    if span <= 0.0:
+        return 0
+    count, size, total = 0, fine, 0.0
+    while total < span - 1e-12 and size < coarse and rate > 1.0:  # the growing part: log(coarse/fine) steps
+        size = min(size * rate, coarse)
+        count, total = count + 1, total + size
+    if total < span - 1e-12:
+        count += int(np.ceil((span - total) / size - 1e-12))
+    return count
+
+
+def estimated_size(geometry: "GelGeometry") -> tuple[int, int]:
+    """(cells, nodes) of the gel's mesh, counted from its node lines without making
+    them (exact for the "tensor" layout, an upper bound for "local")."""
+    g = geometry
+    nx = (_uniform_count(g.fa_start, g.fine_size) if g.fa_start > 0 else 0) \
+        + _uniform_count(g.fa_end - g.fa_start, g.fine_size) \
+        + (_uniform_count(g.refined_length - g.fa_end, g.fine_size) if g.refined_length > g.fa_end else 0) \
+        + _graded_count(g.length - g.refined_length, g.fine_size, g.coarse_size, g.growth_rate)
+    depth = min(g.refined_depth, g.thickness)
+    ny = _uniform_count(depth, g.fine_size) + _graded_count(g.thickness - depth, g.fine_size, g.coarse_size,
+                                                            g.growth_rate)
+    return nx * ny, 2 * (nx + 1) * (ny + 1)
+
+
+#: Memory a run takes per cell of the gel (bytes), measured on the 2-core machines: the
+#: continuum 55 kB (MUMPS's factor of the one-element-wide mesh included), a fiber model
+#: about 0.3 MB (8 Gauss points' networks; network.count = 6 .. 50 changes little)
+BYTES_PER_CELL = {"continuum": 55e3, "fibers": 3e5}
+#: A run of more cells than this says its mesh size before meshing.
+LARGE_MESH_CELLS = 20_000
+
+
+def available_memory() -> float:
+    """Bytes of memory available on this machine (MemAvailable), or its physical memory."""
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def check_mesh_size(geometry: "GelGeometry", bytes_per_cell: float, available: float | None = None) -> tuple[int, int]:
+    """(cells, nodes) of the gel's mesh; SceneError, naming the estimate and the fields
+    that set it, where the run would need more memory than the machine has."""
+    cells, nodes = estimated_size(geometry)
+    need = cells * bytes_per_cell
+    available = available_memory() if available is None else available
+    if need > available:
+        g = geometry
+        raise SceneError(
+            f"geometry: the gel mesh would have about {cells:.3g} cells ({nodes:.3g} nodes), which need about "
+            f"{need / 1e9:.3g} GB of memory; {available / 1e9:.3g} GB are available. Its size comes from "
+            f"geometry.fine_size = {g.fine_size:g} µm (over the refined {g.refined_length:g} × "
+            f"{min(g.refined_depth, g.thickness):g} µm), geometry.coarse_size = {g.coarse_size:g} µm and "
+            f"geometry.growth_rate = {g.growth_rate:g} (over geometry.length = {g.length:g} and "
+            f"geometry.thickness = {g.thickness:g} µm): give larger element sizes or a smaller gel")
+    return cells, nodes
 
 
 def gel_node_coordinates(geometry: GelGeometry) -> tuple[np.ndarray, np.ndarray]:

@@ -19,7 +19,7 @@ from fenicsfiber.analysis.thickness import fit_saturation
 from fenicsfiber.errors import SceneError
 from fenicsfiber.io.run_folder import RunFolder, check_distinct_folders
 from fenicsfiber.io.tables import format_table, write_csv, write_json
-from fenicsfiber.scenes.runner import saved_metrics, saved_or_run
+from fenicsfiber.scenes.runner import mesh_estimate, saved_metrics, saved_or_run
 from fenicsfiber.scenes.schema import FocalAdhesionLoading
 from fenicsfiber.validation import require_positive
 
@@ -56,6 +56,8 @@ def thicknesses_of(scene, thicknesses=None) -> list[float]:
     if not hs:
         raise SceneError(f"scene {scene.name!r}: no thicknesses (give --thickness, or a [sweep] thickness list)")
     check_distinct_folders(scene.name, hs)
+    for h in hs:  # every gel fits in memory, before the first run
+        mesh_estimate(scene.with_thickness(h))
     return hs
 
 

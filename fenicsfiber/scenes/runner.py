@@ -97,6 +97,7 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool
     with ``network.parallel = "round_robin"`` on several ranks runs on rank 0 as it would
     on one rank while every rank solves networks (coupling/network_sharing.py); rank 0's
     metrics are returned everywhere."""
+    _check_mesh(scene, comm)
     if scene.network is not None and scene.network.parallel == "round_robin" and comm.size > 1:
         from fenicsfiber.coupling.network_sharing import NetworkService, serve_networks
 
@@ -108,6 +109,26 @@ def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool
             serve_networks(comm)  # until rank 0's run ends; its error, if any, ends this rank too
         return comm.bcast(metrics, root=0)
     return _run_traction(scene, comm, progress, resume)
+
+
+def mesh_estimate(scene) -> tuple[int, int, float]:
+    """(cells, nodes, bytes per cell) of the traction scene's gel; SceneError naming the
+    estimate and the fields that set it where it would not fit in this machine's memory."""
+    from fenicsfiber.mesh.gel import BYTES_PER_CELL, check_mesh_size
+
+    per_cell = BYTES_PER_CELL["fibers" if scene.fibers is not None else "continuum"]
+    return (*check_mesh_size(scene.geometry, per_cell), per_cell)
+
+
+def _check_mesh(scene, comm) -> None:
+    """Refuse a gel whose mesh would not fit in memory before anything is made; say the
+    size of a large one."""
+    from fenicsfiber.mesh.gel import LARGE_MESH_CELLS
+
+    cells, nodes, per_cell = mesh_estimate(scene)
+    if cells > LARGE_MESH_CELLS:
+        _say(comm, f"{folder_name(scene.name, scene.geometry.thickness)}: a large gel mesh, about {cells} cells "
+                   f"({nodes} nodes, about {cells * per_cell / 1e9:.2g} GB)")
 
 
 def _run_traction(scene, comm, progress, resume, service=None) -> dict:

@@ -10,16 +10,22 @@ from fenicsfiber.materials import NeoHookean, Yeoh, continuum_material
 from fenicsfiber.problem import HyperelasticProblem
 
 
-def cauchy_at(material, F, volumetric_integration="full"):
+def cauchy_at(material, F, volumetric_integration="full", interpolate=None):
     """σ from the UFL energy, evaluated through the problem's stress sampler."""
     domain = dmesh.create_box(MPI.COMM_SELF, [[0, 0, 0], [1, 1, 1]], [1, 1, 1], dmesh.CellType.hexahedron)
     problem = HyperelasticProblem(domain, material, no_dirichlet,
                                   parameters={"volumetric_integration": volumetric_integration})
-    problem.u.interpolate(affine(F))
+    problem.u.interpolate(interpolate or affine(F))
     sigma = StressSampler(problem).gauss()[0]
     problem.destroy()
-    assert np.allclose(sigma, sigma[0], atol=1e-12)
+    assert np.allclose(sigma, sigma[0], rtol=1e-12, atol=1e-12 * np.abs(sigma).max())
     return sigma[0]
+
+
+def cauchy_of_gradient(material, H, volumetric_integration="full"):
+    """σ at u = H X, H given as it is (forming F = I + H first would lose a small H)."""
+    H = np.asarray(H)
+    return cauchy_at(material, None, volumetric_integration, interpolate=lambda X: H @ X)
 
 
 def yeoh_cauchy(m: Yeoh, F):
@@ -82,3 +88,42 @@ def test_material_factory_rejects_unknowns():
         continuum_material("mooney")
     with pytest.raises(SceneError, match="C10"):
         continuum_material("neo_hookean", C10=1.0)
+
+
+def linear_elastic(mu, lam, H):
+    strain = 0.5 * (H + H.T)
+    return 2 * mu * strain + lam * np.trace(strain) * np.eye(3)
+
+
+@pytest.mark.parametrize("material", [Yeoh(), NeoHookean()])
+@pytest.mark.parametrize("size", [1e-300, 1e-20, 1e-12])
+def test_a_small_strain_keeps_its_digits(material, size):
+    """Written with F = I + H, a strain below ε was lost in I + H: at 6e-20 nN the gel
+    answered u ≈ 0.  Now σ is the small-strain (linear elastic) stress to round-off."""
+    H = size * np.random.default_rng(3).standard_normal((3, 3))
+    if isinstance(material, Yeoh):
+        mu = material.initial_shear_modulus
+        lam = material.bulk_modulus - 2 * mu / 3
+    else:
+        mu, lam = material.G, material.lame_lambda
+    expected = linear_elastic(mu, lam, H)
+    for rule in ("full", "reduced"):
+        sigma = cauchy_of_gradient(material, H, rule)
+        # the nonlinear terms are of relative size |H| (1e-12 at most here)
+        assert np.abs(sigma - expected).max() <= 1e-11 * np.abs(expected).max(), rule
+
+
+@pytest.mark.parametrize("material", [Yeoh(), NeoHookean()])
+def test_the_series_and_the_closed_form_agree_at_their_switch(material):
+    """ln J and J^(-2/3) are series below |J - 1| = SERIES_BOUND, closed forms above."""
+    from fenicsfiber.materials.continuum import SERIES_BOUND
+
+    H = np.array([[1.0, 0.5, -0.3], [0.0, 0.0, 0.7], [0.0, 0.0, 0.0]])  # J - 1 = s at s H, exactly
+    sides = []
+    for scale in (SERIES_BOUND * (1 - 1e-9), SERIES_BOUND * (1 + 1e-9)):
+        F = np.eye(3) + scale * H
+        assert (abs(np.linalg.det(F) - 1) < SERIES_BOUND) == (scale < SERIES_BOUND)
+        sides.append(cauchy_of_gradient(material, scale * H))
+        if isinstance(material, Yeoh):  # the closed form written in F: right at this strain
+            assert np.allclose(sides[-1], yeoh_cauchy(material, F), rtol=1e-9, atol=1e-9 * np.abs(sides[-1]).max())
+    assert np.abs(sides[0] - sides[1]).max() <= 1e-8 * np.abs(sides[0]).max()

@@ -74,7 +74,7 @@ def test_a_numpy_model_plugged_in_gives_its_ufl_twins_newton_path_and_answer():
     u_twin, steps_twin, twin = demo.solve(lambda mesh: NeoHookean(G=G, nu=NU))
     # the twin's Cauchy stress at the Gauss points, from UFL's derivative of its energy
     F = twin.F
-    P = ufl.diff(sum(twin.material.energy_parts(F)), F)
+    P = ufl.diff(sum(twin.material.energy_parts(twin.H)), twin.H)
     points = gauss_points(twin.domain)
     sigma_twin = fem.Expression(P * F.T / ufl.det(F), points.reference).eval(twin.domain, points.cells)
     twin.destroy()

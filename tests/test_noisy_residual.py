@@ -42,10 +42,10 @@ class NoisyGaussPointStress:
         self._slots = self._P.function_space.dofmap.list[self.cells].ravel()  # owned cells' points
 
     def forms(self, u, v, du):
-        F = ufl.variable(ufl.Identity(3) + ufl.grad(u))
-        P = ufl.diff(sum(LAW.energy_parts(F)), F)
-        self._F, self._P_smooth = (fem.Expression(e, self.points) for e in (F, P))
-        self._dP_smooth = fem.Expression(ufl.diff(P, F), self.points)
+        H = ufl.variable(ufl.grad(u))
+        P = ufl.diff(sum(LAW.energy_parts(H)), H)
+        self._F, self._P_smooth = (fem.Expression(e, self.points) for e in (ufl.Identity(3) + H, P))
+        self._dP_smooth = fem.Expression(ufl.diff(P, H), self.points)
         dx = ufl.Measure("dx", domain=self.domain, metadata={"quadrature_degree": FULL_DEGREE})
         i, j, k, l = ufl.indices(4)
         tangent = ufl.as_tensor(self._dP[i, j, k, l] * ufl.grad(du)[k, l], (i, j))

@@ -48,8 +48,7 @@ def test_reduced_residual_equals_parts_assembled_apart(material):
     rng = np.random.default_rng(0)
     problem.u.interpolate(lambda X: 0.05 * np.sin(X[[1, 2, 0]] / 3.0) + 0.02 * rng.standard_normal(X.shape))
     v = ufl.TestFunction(problem.V)
-    F = ufl.variable(ufl.Identity(3) + ufl.grad(problem.u))
-    W_full, W_red = material.energy_parts(F)
+    W_full, W_red = material.energy_parts(ufl.grad(problem.u))
     full = ufl.derivative(W_full * ufl.dx(metadata={"quadrature_degree": 2}), problem.u, v)
     red = ufl.derivative(W_red * ufl.dx(metadata={"quadrature_degree": 1}), problem.u, v)
     expected = assemble(full)
@@ -357,3 +356,50 @@ def test_destroy_is_collective_whatever_else_holds_the_solver():
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "destroyed on ranks [0, 1]" in done.stdout.splitlines()
+
+
+def test_the_effective_stiffness_holds_from_the_smallest_loads_to_the_cell_force(shared_tmp):
+    """The coarse continuum gel at 6e-20 nN answered u = 3.5e-16 µm (K_eff 8.6e-5 kPa
+    against 1.47), the same at 6e-30 and 1e-300: the round-off floor of the convergence
+    test accepted u ≈ 0, and the stress written with F = I + ∇u could not hold a
+    smaller strain anyway."""
+    from conftest import REPO
+    from fenicsfiber.scenes import load_scene
+    from fenicsfiber.scenes.runner import run_traction
+
+    stiffness = {}
+    for force in (6e-20, 6e-16, 6e-12, 6e-8, 6e-4, 6.0):
+        scene = load_scene(REPO / "demos" / "continuum_sweep.toml", {
+            "geometry.fine_size": 1.5, "loading.steps": 5, "loading.total_force": force, "output.xdmf": False,
+            "output.pictures": False, "output.directory": str(shared_tmp / f"f{force:g}")})
+        metrics = run_traction(scene, progress=False)
+        assert metrics["fa_displacement_mean_um"] > 0
+        stiffness[force] = metrics["effective_stiffness_kPa"]
+    linear = stiffness[6e-20]
+    assert linear == pytest.approx(1.4696343, rel=1e-6)  # the coarse gel's small-strain stiffness
+    for force in (6e-16, 6e-12, 6e-8):
+        assert stiffness[force] == pytest.approx(linear, rel=1e-12), force
+    # the first nonlinear terms, O(load): 3.6e-6 of it at 6e-4 nN; the gel stiffens at 6 nN
+    assert 1e-7 < stiffness[6e-4] / linear - 1 < 1e-5
+    assert stiffness[6.0] / linear == pytest.approx(1.241, abs=2e-3)
+
+
+def test_a_load_too_small_for_a_stress_formed_from_F_is_refused_with_its_reason():
+    """A stress supplied at the Gauss points is computed from F = I + ∇u: below some load
+    it cannot be resolved, and the solve says so instead of returning u ≈ 0."""
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "demos"))
+    import plugin_microscale_model as demo
+
+    from fenicsfiber.problem.convergence import UnresolvableLoad
+
+    with pytest.raises(UnresolvableLoad, match=r"raise the load .* at least [\d.e+]+-fold"):
+        demo.solve(demo.plugged, force=6e-20)
+    u, _, problem = demo.solve(demo.plugged, force=6e-4)  # resolved: the linear response
+    u_twin, _, twin = demo.solve(lambda mesh: NeoHookean(G=demo.G, nu=demo.NU), force=6e-4)
+    assert demo.norm(u - u_twin) <= 1e-8 * demo.norm(u_twin)
+    problem.destroy()
+    twin.destroy()

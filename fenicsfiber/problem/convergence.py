@@ -3,8 +3,13 @@
 Convergence means the same thing whatever the units, stiffness or load: a Newton
 iterate is converged when ‖R‖ ≤ max(snes_atol, snes_rtol·S, floor), where S is the
 load scale (the larger of λ‖f_ext‖ and the reaction norm at the Dirichlet dofs) and
-the floor is the round-off of the assembled residual, ROUNDOFF·ε·‖diag K‖·h_max
-(F = I + ∇u is formed to ε, so each nodal force carries ~ε·K·h); or when the step
+the floor is the round-off of the assembled residual.  A UFL energy of ∇u
+(``StrainEnergy``) keeps the stress's relative precision at any strain, so its floor is
+relative, ROUNDOFF·ε·S.  A stress formed from F = I + ∇u (supplied at the Gauss points,
+or a ``UFLStress``) holds ∇u to ε absolute, so each nodal force carries ~ε·K·h: the
+floor is ROUNDOFF·ε·‖diag K‖·h_max, and a load whose scale S is so small that this
+floor exceeds RESOLVABLE·S cannot be resolved: the solve raises UnresolvableLoad
+(naming how much larger the load must be) instead of accepting u ≈ 0; or when the step
 is below snes_stol·‖u‖ with ‖R‖ ≤ STEP_TEST_RESIDUAL·S; or, where the residual is not
 resolved that far (``noise_limited``), when it has stagnated (not halved in an iteration)
 below STALL_RESIDUAL·S while the Newton step is below snes_rtol·‖u‖: u is then known to
@@ -27,6 +32,8 @@ import logging
 import numpy as np
 from petsc4py import PETSc
 
+from fenicsfiber.errors import SceneError
+
 #: Safety factor of the residual's round-off floor over ε·‖diag K‖·h_max.
 ROUNDOFF = 1e3
 #: A step-size convergence also needs ‖R‖ below this fraction of the load scale.
@@ -38,16 +45,26 @@ STEP_TEST_RESIDUAL = 1e-6
 #: which the former bound of 1e-2 refused: 25 Newton iterations there, then a cut-back
 STALL_RESIDUAL = 5e-2
 STALL_RATIO = 0.5
+#: A stress formed from F resolves a load whose scale S keeps its absolute round-off floor
+#: below this fraction of S (the floor holds the safety factor ROUNDOFF: the round-off
+#: itself is then below 1e-5 of S)
+RESOLVABLE = 1e-2
 
 _log = logging.getLogger(__name__)
+
+
+class UnresolvableLoad(SceneError):
+    """The load is too small for a stress formed from F = I + ∇u to resolve (module docstring)."""
 
 
 class ScaledConvergence:
     """SNES convergence test (``snes.setConvergenceTest(test)``).  The problem sets
     ``load_scale`` in its residual callback, ``roundoff_from`` in its Jacobian callback
-    and ``load_factor`` (for the log); ``start()`` before each solve."""
+    and ``load_factor`` (for the log); ``start()`` before each solve.  ``absolute_roundoff``:
+    the stress is formed from F = I + ∇u (module docstring)."""
 
-    def __init__(self, comm, h_max: float):
+    def __init__(self, comm, h_max: float, absolute_roundoff: bool = True):
+        self.absolute_roundoff = absolute_roundoff
         self.load_scale = 0.0
         self.roundoff = 0.0
         self.load_factor = 0.0
@@ -61,13 +78,26 @@ class ScaledConvergence:
         self.noise_limited, self.stall = False, None
 
     def roundoff_from(self, diagonal_norm: float) -> None:
-        """The residual's round-off floor from ‖diag K‖ of the assembled tangent."""
-        self.roundoff = ROUNDOFF * np.finfo(float).eps * diagonal_norm * self._h_max
+        """The residual's absolute round-off floor from ‖diag K‖ of the assembled tangent
+        (for a stress formed from F)."""
+        if self.absolute_roundoff:
+            self.roundoff = ROUNDOFF * np.finfo(float).eps * diagonal_norm * self._h_max
 
     def tolerance(self, snes) -> float:
         """The residual norm (nN) below which the current Newton solve counts as converged."""
         rtol, atol, _, _ = snes.getTolerances()
-        return max(atol, rtol * self.load_scale, self.roundoff)
+        floor = self.roundoff if self.absolute_roundoff else ROUNDOFF * np.finfo(float).eps * self.load_scale
+        return max(atol, rtol * self.load_scale, floor)
+
+    def check_resolvable(self) -> None:
+        """UnresolvableLoad where the absolute round-off floor exceeds RESOLVABLE·S."""
+        if self.absolute_roundoff and self.roundoff > RESOLVABLE * self.load_scale:
+            factor = self.roundoff / (RESOLVABLE * max(self.load_scale, np.finfo(float).tiny))
+            raise UnresolvableLoad(
+                f"the load is too small to resolve at load factor {self.load_factor:.6g}: the stress supplied "
+                f"from F = I + ∇u holds ∇u to ε only, a residual round-off of {self.roundoff:.3e} nN against a "
+                f"load scale of {self.load_scale:.3e} nN; raise the load (a traction scene's loading.total_force) "
+                f"at least {factor:.3g}-fold")
 
     def __call__(self, snes, it, norms):
         xnorm, ynorm, fnorm = norms
@@ -80,6 +110,7 @@ class ScaledConvergence:
         at_noise_floor = (it > 0 and fnorm > STALL_RATIO * self._last_fnorm
                           and fnorm <= STALL_RESIDUAL * self.load_scale)
         self._last_fnorm = fnorm
+        self.check_resolvable()
         tolerance = self.tolerance(snes)
         if self._log:
             _log.debug("load %.6g Newton %d: |R| %.3e nN, tolerance %.3e (load scale %.3e, round-off %.3e), "

@@ -125,7 +125,9 @@ class HyperelasticProblem:
         self._callback_error = None  # raised inside a SNES callback, raised again after the solve
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
-        self.F = ufl.variable(ufl.Identity(3) + ufl.grad(self.u))
+        # energies are functions of H = ∇u (StrainEnergy): the stress keeps its digits at small strain
+        self.H = ufl.variable(ufl.grad(self.u))
+        self.F = ufl.Identity(3) + self.H
         dx_full = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": FULL_DEGREE})
         residual, jacobian, energy = 0, None, None
         if isinstance(material, QuadraturePointMaterial):  # stress supplied at the Gauss points
@@ -144,7 +146,7 @@ class HyperelasticProblem:
         self.energy_full = self.energy_reduced = None
         if energy is not None:
             check_locking(rule, energy.nu)
-            W_full, W_reduced = energy.energy_parts(self.F)
+            W_full, W_reduced = energy.energy_parts(self.H)
             if rule == "reduced":
                 tdim = domain.topology.dim
                 owned = np.arange(domain.topology.index_map(tdim).size_local, dtype=np.int32)
@@ -177,7 +179,9 @@ class HyperelasticProblem:
         self._volume = VolumeChange(self.V, FULL_DEGREE)
         cells = self._volume.cells
         h_max = self.domain.comm.allreduce(float(self.domain.h(3, cells).max()) if len(cells) else 0.0, op=MPI.MAX)
-        self._convergence = ScaledConvergence(self.domain.comm, h_max)
+        # a UFL energy of ∇u alone keeps relative precision; a stress formed from F does not
+        from_F = not isinstance(self.material, StrainEnergy) or isinstance(self.material, QuadraturePointMaterial)
+        self._convergence = ScaledConvergence(self.domain.comm, h_max, absolute_roundoff=from_F)
         self._b = fem_petsc.create_vector(self.V)
         self._x = fem_petsc.create_vector(self.V)
         self._A = fem_petsc.create_matrix(self.jacobian_form)
@@ -410,7 +414,7 @@ class HyperelasticProblem:
     def cauchy_stress_parts(self):
         """UFL Cauchy stress of the fully integrated and of the reduced energy part (kPa)."""
         J = ufl.det(self.F)
-        return tuple(ufl.diff(W, self.F) * self.F.T / J for W in (self.energy_full, self.energy_reduced))
+        return tuple(ufl.diff(W, self.H) * self.F.T / J for W in (self.energy_full, self.energy_reduced))
 
     def destroy(self):
         """Free the PETSc objects (collective).  The solver is reset first, on every rank:

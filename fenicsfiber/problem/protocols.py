@@ -49,8 +49,10 @@ class StrainEnergy(Protocol):
     #: small-strain Poisson ratio (full integration is refused from 0.499 on: it locks)
     nu: float
 
-    def energy_parts(self, F) -> tuple[Any, Any]:
-        """(fully integrated energy, volumetric energy) in kPa as UFL expressions of F."""
+    def energy_parts(self, H) -> tuple[Any, Any]:
+        """(fully integrated energy, volumetric energy) in kPa as UFL expressions of the
+        displacement gradient H = ∇u (F = I + H): written in H, small strains keep their
+        digits (fenicsfiber.materials.continuum)."""
 
 
 @runtime_checkable

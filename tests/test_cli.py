@@ -265,3 +265,25 @@ def test_a_failure_on_one_rank_alone_ends_the_job(tmp_path):
                           capture_output=True, text=True, timeout=120, cwd=tmp_path, env=clean_env())
     assert done.returncode == 3 and "only rank 1 failed (rank 1)" in done.stderr, done.stderr
     assert time.monotonic() - start < 60
+
+
+def test_sigterm_to_mpirun_ends_every_rank_as_terminated(tmp_path):
+    """A scheduler's SIGTERM reaches mpirun, which passes it to every rank: each exits 143
+    with one line, the checkpoint is kept and status.json says 'terminated'."""
+    only_serial()
+    args = ["run", str(REPO / "demos" / "continuum_sweep.toml"), "--quiet", "--set", "loading.steps=60",
+            "--set", "output.checkpoint_every=1", "--set", "output.pictures=false",
+            "--set", f"output.directory='{tmp_path}'"]
+    process = subprocess.Popen([str(REPO / ".venv" / "bin" / "mpirun"), "-n", "2", sys.executable, "-m", "fenicsfiber",
+                                *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                               env=clean_env())
+    wait_for_checkpoint(process, tmp_path / "continuum_h10.checkpoint", steps=2)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 143, stderr
+    for rank in (0, 1):
+        assert f"terminated by SIGTERM (the last checkpoint, if any, is kept) (rank {rank})" in stderr, stderr
+    assert "Traceback" not in stderr and "PETSC ERROR" not in stderr
+    status = json.loads((tmp_path / "continuum_h10.failed" / "status.json").read_text())
+    assert status["message"].startswith("terminated")
+    assert (tmp_path / "continuum_h10.checkpoint" / "checkpoint.json").exists()

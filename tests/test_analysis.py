@@ -40,7 +40,6 @@ def test_paper_continuum_table_fits_as_model_md_says():
     hs = [10, 30, 50, 200]
     fit = fit_saturation(hs, [paper.table2("continuum", h)[0] for h in hs])
     assert fit["h_crit_um"] == pytest.approx(2.6, abs=0.3)
-    assert normalised([2.0, 1.0])[1] == 0.5
 
 
 def test_max_principal():

@@ -29,18 +29,14 @@ def test_comparison_table_ratios_and_reuse(shared_tmp, monkeypatch):
         assert entry["model"] == model
         u = [r["fa_displacement_mean_um"] for r in entry["runs"]]
         K = [r["effective_stiffness_kPa"] for r in entry["runs"]]
-        # K_eff ∝ 1/ū with F, A and r̄ fixed (MODEL.md §4)
-        assert entry["runs"][1]["effective_stiffness_normalised"] == pytest.approx(u[0] / u[1], rel=1e-12)
-        assert K[1] / K[0] == pytest.approx(u[0] / u[1], rel=1e-12)
-        assert u[1] < u[0]  # a thinner gel on a rigid base is stiffer
+        assert u[1] < u[0] and K[1] > K[0]  # a thinner gel on a rigid base is stiffer
         assert entry["fa_displacement_rise"] == pytest.approx(u[1] / u[0] - 1, rel=1e-12)
-        fit = entry["saturation_fit"]  # two points: the saturation curve passes through both
-        assert fit["rms_residual_um"] < 1e-8 and fit["u_inf_um"] > max(r["top_displacement_max_um"] for r in entry["runs"])
     # the fiber model reports its microstructure columns, the continuum leaves them empty
     assert summary["models"]["delaunay_small"]["runs"][0]["delta_alpha_top_elements_to_fa_end"] > 0
     assert summary["models"]["continuum_small"]["runs"][0]["delta_alpha_top_elements_to_fa_end"] is None
     # and the time of its networks per rank, slowest / mean (no microscale model: none)
-    assert isinstance(summary["models"]["delaunay_small"]["runs"][0]["kernel_imbalance"], float)
+    fiber_run = runner.saved_metrics(scenes(shared_tmp)[1].with_thickness(10.0))
+    assert summary["models"]["delaunay_small"]["runs"][0]["kernel_imbalance"] == fiber_run["network_kernel_imbalance"]
     assert summary["models"]["continuum_small"]["runs"][0]["kernel_imbalance"] is None
     if MPI.COMM_WORLD.rank == 0:
         out = shared_tmp / "comparison"

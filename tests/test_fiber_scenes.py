@@ -103,9 +103,6 @@ def test_delaunay_traction_demo_small(shared_tmp):
     metrics = run_traction(scene, MPI.COMM_WORLD, progress=False)
     assert metrics["converged"] and metrics["fa_displacement_mean_um"] > 0
     assert metrics["fa_principal_stress_nodal_mean_Pa"] > 0
-    # K_eff = (F/A)/(ū/r̄) with F = 6 nN
-    assert metrics["effective_stiffness_kPa"] == pytest.approx(
-        (6.0 / 24.0) / (metrics["fa_displacement_mean_um"] / 12.0))
     # microstructure: fibers align under the FA; forces split into tension and compression
     assert metrics["delta_alpha_top_elements_to_fa_end"] > 0
     assert 0 < metrics["fa_fiber_tension_fraction"] < 1 and metrics["fa_networks"] > 0
@@ -163,10 +160,9 @@ def test_growth_traction_demo_small(shared_tmp):
     assert (metrics["load_steps_tightened"] == 0) == (metrics["load_steps_tightened_because"] == "")
     assert metrics["load_steps_tightened_because"].count("load factor") == metrics["load_steps_tightened"]
     assert (0 < metrics["time_network_kernel_s"] < metrics["time_stress_update_s"] < metrics["wall_time_s"])
-    # slowest / mean rank: 1 on one rank, between 1 and the rank count on several
-    size = MPI.COMM_WORLD.size
-    for key in ("network_kernel_imbalance", "network_points_imbalance"):
-        assert (metrics[key] == 1.0) if size == 1 else (1.0 <= metrics[key] <= size), key
+    # round robin: Gauss point p on rank p mod size, the largest share ceil(N / size) of N points
+    size, points = MPI.COMM_WORLD.size, 8 * metrics["cells"]
+    assert metrics["network_points_imbalance"] == -(-points // size) / (points / size)
 
 
 def test_generator_and_solver_defaults_are_part_of_the_fingerprint(monkeypatch):

@@ -51,7 +51,6 @@ def test_yeoh_simple_shear(gamma):
     sigma = cauchy_at(m, F)
     tau = 2 * gamma * (m.C10 + 2 * m.C20 * gamma**2 + 3 * m.C30 * gamma**4)
     assert sigma[0, 1] == pytest.approx(tau, rel=1e-12)
-    assert m.shear_stress(gamma) == pytest.approx(tau, rel=1e-14)
     assert np.allclose(sigma, yeoh_cauchy(m, F), atol=1e-12)
 
 

@@ -96,9 +96,9 @@ def test_a_round_robin_run_on_two_ranks_is_the_serial_run(shared_tmp):
     serial = run_traction(small(shared_tmp / f"serial{MPI.COMM_WORLD.rank}"), MPI.COMM_SELF, progress=False)
     for key in EXACT:
         assert shared[key] == serial[key], key
-    assert shared["ranks"] == 2 and shared["network_points_imbalance"] <= 1.01
-    # every rank solved networks: neither rank idled through the kernel
-    assert 0 < shared["network_kernel_imbalance"] < 1.5
+    # Gauss point p on rank p mod 2: the larger share holds ceil(N/2) of the N = 8 × cells points
+    points = 8 * shared["cells"]
+    assert shared["ranks"] == 2 and shared["network_points_imbalance"] == -(-points // 2) / (points / 2)
 
 
 def test_a_round_robin_run_that_fails_ends_every_rank_with_its_error(shared_tmp):

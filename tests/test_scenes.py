@@ -225,6 +225,42 @@ def test_fingerprint_normalises_numbers_and_includes_the_code_version(monkeypatc
     assert load_scene(SWEEP).fingerprint != before  # an edit of the code makes saved runs stale
 
 
+def test_the_fingerprint_follows_the_code_that_can_change_a_result(tmp_path):
+    """Every package source was digested: an edit of the report or of a docstring made every
+    saved run stale (the paper-preset growth runs take 45 min to 2.2 h each).  In fresh
+    processes on a copy of the package: a comment in the report, a docstring and a
+    comment in the kernel keep the fingerprint; one number of the kernel does not."""
+    import shutil
+
+    if MPI.COMM_WORLD.rank != 0:
+        pytest.skip("fresh processes from rank 0")
+    package = tmp_path / "fenicsfiber"
+    shutil.copytree(REPO / "fenicsfiber", package, ignore=shutil.ignore_patterns("__pycache__"))
+    code = f"from fenicsfiber.scenes import load_scene; print(load_scene({str(SWEEP)!r}).fingerprint)"
+
+    def fingerprint():
+        env = {**clean_env(), "PYTHONPATH": str(tmp_path)}
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                              env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()[-1]
+
+    def edit(name, old, new):
+        path = package / name
+        text = path.read_text()
+        assert old in text
+        path.write_text(text.replace(old, new, 1))
+
+    before = fingerprint()
+    edit("scenes/report.py", "\nimport ", "\n# a comment of the report's\nimport ")
+    edit("scenes/report.py", '"""', '"""An edited docstring. ')
+    edit("networks/kernel.py", '"""', '"""An edited docstring. ')
+    edit("networks/kernel.py", "\nimport ", "\n# a comment in the kernel\nimport ")
+    assert fingerprint() == before
+    edit("networks/kernel.py", "\nimport ", "\nimport math as _unused\nimport ")  # code, however idle
+    assert fingerprint() != before
+
+
 def test_metrics_record_what_produced_them(shared_tmp):
     scene = load_scene(SWEEP, {**FAST, "output.directory": str(shared_tmp), "output.xdmf": False,
                                "output.pictures": False, "output.stress": False})

@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.provenance import PACKAGE, source_digest
+from fenicsfiber.provenance import PACKAGE, code_digest
 from fenicsfiber.validation import require_choice, require_int
 
 FIBER_MODELS = {"growth", "delaunay"}
@@ -105,7 +105,7 @@ def cached_library(kind: str, spec: NetworkSpec, comm):
     from fenicsfiber.networks.network import load_library
 
     # the generators' own code is part of the key: an edited generator makes new networks
-    generator_code = source_digest(PACKAGE / "networks" / name
+    generator_code = code_digest(PACKAGE / "networks" / name
                                    for name in ("generators.py", "library.py", "network.py"))
     key = json.dumps({"type": kind, "count": spec.count, "seed": spec.seed, "generator": spec.generator,
                       "code": generator_code}, sort_keys=True)

@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.abc
+import importlib.util
 import inspect
 import site
 import sys
@@ -139,18 +141,33 @@ def _module(path: Path, source: bytes, digest: str) -> types.ModuleType:
     """The plug-in file run as a module, once per source."""
     key = (str(path), digest)
     if key not in _MODULES:
-        module = types.ModuleType(f"{_PLUGIN_PREFIX}{digest}")
-        module.__file__ = str(path)
+        spec = importlib.util.spec_from_file_location(f"{_PLUGIN_PREFIX}{digest}", path,
+                                                      loader=_DigestedSource(str(path), source))
+        module = importlib.util.module_from_spec(spec)
         sys.modules[module.__name__] = module  # dataclasses and pickling look their module up
         if str(path.parent) not in sys.path:  # its neighbours import as beside a script
             sys.path.insert(0, str(path.parent))
         try:
-            exec(compile(source, str(path), "exec"), module.__dict__)
+            spec.loader.exec_module(module)
         except Exception as err:
             del sys.modules[module.__name__]
             raise SceneError(f"microscale.model: running {path} failed: {type(err).__name__}: {err}") from err
         _MODULES[key] = module
     return _MODULES[key]
+
+
+class _DigestedSource(importlib.abc.InspectLoader):
+    """A loader of the bytes that were read and digested (the fingerprint's), not of the
+    file read again (it may have been edited since) or of a cached bytecode file."""
+
+    def __init__(self, path: str, source: bytes):
+        self.path, self.source = path, source
+
+    def get_source(self, fullname: str) -> str:
+        return self.source.decode()
+
+    def get_code(self, fullname: str):
+        return compile(self.source, self.path, "exec", dont_inherit=True)
 
 
 _PLUGIN_PREFIX = "fenicsfiber_plugin_"

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from fenicsfiber.io.tables import format_table
-from fenicsfiber.networks import FiberParameters
+from fenicsfiber.networks import FiberParameters, fiber_force, fiber_stiffness
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions, deformed_positions
 from fenicsfiber.scenes import load_scene
@@ -64,9 +64,8 @@ def reference_system(net, x, EfAf, B):
     l = np.linalg.norm(d, axis=1)
     n = d / l[:, None]
     lam = l / net.lengths
-    ex = np.exp(0.5 * B * (lam**2 - 1))
-    T = EfAf / B * (ex - 1)
-    k = EfAf * lam * ex / net.lengths
+    T = fiber_force(lam, EfAf, B)
+    k = fiber_stiffness(lam, EfAf, B) / net.lengths
     Kf = (k - T / l)[:, None, None] * n[:, :, None] * n[:, None, :] + (T / l)[:, None, None] * np.eye(3)
     g = np.zeros((len(interior), 3))
     rows, cols, vals = [], [], []
@@ -114,7 +113,7 @@ def bench(kind, count, seed, solver=None):
     model = NetworkModel(lib, fibers, np.arange(count), SolverOptions(**(solver or {})))
     ramp_steps = []
     for gamma in np.arange(1, 30) * 0.01:  # the path 0 → 0.29 in 0.01 increments
-        _, _, _, report = model.evaluate(shear(gamma, count), tangent=True, raise_on_failure=False)
+        _, _, _, report = model.solve(shear(gamma, count), tangent=True, raise_on_failure=False)
         ramp_steps.append(report.iterations.copy())
         model.commit()
     target, committed = shear(0.30, count), shear(0.29, count)
@@ -122,19 +121,19 @@ def bench(kind, count, seed, solver=None):
     for threads in (1, 2):
         numba.set_num_threads(threads)
         start = time.perf_counter()
-        _, _, _, report = model.evaluate(target, tangent=True, raise_on_failure=False)
+        _, _, _, report = model.solve(target, tangent=True, raise_on_failure=False)
         solve_tangent = time.perf_counter() - start
         model.rollback()
         start = time.perf_counter()
-        model.evaluate(target, tangent=False, raise_on_failure=False)
+        model.solve(target, tangent=False, raise_on_failure=False)
         solve_only = time.perf_counter() - start
         # at the committed F (every evaluation starts from the committed state, so not at
         # the target): no iterations, so these are overhead and tangent alone
         start = time.perf_counter()
-        model.evaluate(committed, tangent=False, raise_on_failure=False)
+        model.solve(committed, tangent=False, raise_on_failure=False)
         overhead = time.perf_counter() - start
         start = time.perf_counter()
-        _, _, _, at_rest = model.evaluate(committed, tangent=True, raise_on_failure=False)
+        _, _, _, at_rest = model.solve(committed, tangent=True, raise_on_failure=False)
         tangent_only = time.perf_counter() - start - overhead
         rest_iterations = int(at_rest.iterations.sum())
         model.rollback()

@@ -120,7 +120,7 @@ def parts(kind: str, count: int, seed: int, repeats: int) -> list[dict]:
     model = NetworkModel(CompiledLibrary(networks), FiberParameters(EfAf=EFAF, B=B, volume_fraction=0.01,
                                                                     fiber_radius=0.05), np.arange(count))
     F = shear(GAMMA, count)
-    model.evaluate(F, raise_on_failure=False)
+    model.solve(F, raise_on_failure=False)
     rows = []
     for k, net in enumerate(networks):
         p = analyse(net)

@@ -158,7 +158,7 @@ def replay_once(data, meta, library, fibers, changes: dict, every: int):
         model.options = dataclasses.replace(SolverOptions(**call["options"]), **changes)
         lin = data["linearise"][k][chosen] if data["has_linearise"][k] else None
         start = time.perf_counter()
-        tau, _, _, report = model.evaluate(data["F"][k][chosen], call["tangent"], False, lin)
+        tau, _, _, report = model.solve(data["F"][k][chosen], call["tangent"], False, lin)
         seconds = time.perf_counter() - start
         rows.append({"seconds": seconds, "iterations": int(report.iterations.sum()),
                      "escapes": int(report.saddle_escapes.sum()), "failed": int((~report.converged).sum())})

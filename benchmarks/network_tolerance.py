@@ -55,14 +55,14 @@ def run_path(lib, fibers, options, gammas, reference=None):
     for gamma in gammas if gammas is not None else [None]:
         F = shear(gamma, n) if gamma is not None else np.eye(3) + 1e-4 * np.random.default_rng(1).standard_normal((n, 3, 3))
         start = time.perf_counter()
-        tau, _, _, report = model.evaluate(F, tangent=True, raise_on_failure=False)
+        tau, _, _, report = model.solve(F, tangent=True, raise_on_failure=False)
         seconds += time.perf_counter() - start
         iterations.append(report.iterations.copy())
         failures += int((~report.converged).sum())
         if reference is not None:  # tighten from the very state this setting reached
             tight = NetworkModel(lib, fibers, np.arange(n), reference)
             tight.x[:], tight.F_last[:] = model.x, model.F_last
-            tau_ref = tight.evaluate(F, raise_on_failure=False)[0]
+            tau_ref = tight.solve(F, raise_on_failure=False)[0]
             err = np.linalg.norm(tau - tau_ref, axis=(1, 2)) / np.linalg.norm(tau_ref, axis=(1, 2))
             errors.append(err[np.isfinite(err)])
         model.commit()

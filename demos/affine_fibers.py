@@ -24,6 +24,7 @@ from mpi4py import MPI  # noqa: F401
 import numpy as np
 
 from fenicsfiber.networks.fiber_law import FiberParameters, fiber_force, fiber_stiffness
+from fenicsfiber.materials.microscale import MicroscaleModelBase, PointReport
 
 
 def sphere_directions(count: int) -> np.ndarray:
@@ -35,64 +36,43 @@ def sphere_directions(count: int) -> np.ndarray:
     return np.column_stack([r * np.cos(azimuth), r * np.sin(azimuth), z])
 
 
-class Report:
-    def __init__(self, iterations, failures=()):
-        self.iterations, self.failures = iterations, list(failures)
-
-
-class AffineFibers:
+class AffineFibers(MicroscaleModelBase):
     """τ(F) and dτ/dF of the affine fiber network at ``points`` Gauss points.  No state:
     ``committed_fields`` is empty (a ``RestartableModel`` all the same: checkpoints of
     its runs hold u alone)."""
 
-    rebases_left = 0
-
     def __init__(self, points: int, fibers: FiberParameters, directions: int):
-        self._points, self.fibers = points, fibers
+        super().__init__(points)
+        self.fibers = fibers
         self.n = sphere_directions(directions)
         self.scale = fibers.volume_fraction / fibers.fiber_area / directions  # φ / A_f, per direction
 
-    @property
-    def points(self) -> int:
-        return self._points
-
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
+    def evaluate(self, F):
         # in chunks of points: the (points, 9, directions) work arrays stay below ~40 MB
         chunk = max(1, 2**19 // len(self.n))
-        parts = [self._evaluate(F[start:start + chunk], tangent) for start in range(0, len(F), chunk)]
+        parts = [self._evaluate(F[start:start + chunk]) for start in range(0, len(F), chunk)]
         tau = np.concatenate([t for t, _ in parts]) if parts else np.zeros((0, 3, 3))
-        dtau = (np.concatenate([d for _, d in parts]) if parts else np.zeros((0, 3, 3, 3, 3))) if tangent else None
-        J = np.linalg.det(F)
-        return tau, tau / J[:, None, None], dtau, Report(np.ones(self.points, np.int64))
+        dtau = np.concatenate([d for _, d in parts]) if parts else np.zeros((0, 3, 3, 3, 3))
+        return tau, dtau, PointReport(np.ones(self.points, np.int64))
 
-    def _evaluate(self, F, tangent):
+    def _evaluate(self, F):
         EfAf, B = self.fibers.EfAf, self.fibers.B
         a = F @ self.n.T  # F n, (points, 3, directions)
         stretch = np.linalg.norm(a, axis=1)
         force = fiber_force(stretch, EfAf, B)
         h = force / stretch  # τ = c Σ_d h(λ) (F n) ⊗ (F n)
         tau = self.scale * (a * h[:, None, :]) @ np.swapaxes(a, 1, 2)
-        dtau = None
-        if tangent:  # dλ/dF_kl = (F n)_k n_l / λ, d(F n)_i/dF_kl = δ_ik n_l
-            p, d = stretch.shape
-            dh = (fiber_stiffness(stretch, EfAf, B) * stretch - force) / stretch**3  # h'(λ) / λ
-            w = (a[:, :, None, :] * a[:, None, :, :]).reshape(p, 9, d) * dh[:, None, :]  # h'/λ (F n)_i (F n)_j
-            # Σ_d w (F n)_k n_l, one product with the fixed directions per k
-            dtau = np.stack([(w * a[:, None, k, :]) @ self.n for k in range(3)], axis=2).reshape(p, 3, 3, 3, 3)
-            M = (a * h[:, None, :]) @ self.n  # Σ_d h (F n)_j n_l
-            I = np.eye(3)
-            dtau += np.einsum("ik,pjl->pijkl", I, M) + np.einsum("jk,pil->pijkl", I, M)
-            dtau *= self.scale
+        # dλ/dF_kl = (F n)_k n_l / λ, d(F n)_i/dF_kl = δ_ik n_l
+        p, d = stretch.shape
+        dh = (fiber_stiffness(stretch, EfAf, B) * stretch - force) / stretch**3  # h'(λ) / λ
+        w = (a[:, :, None, :] * a[:, None, :, :]).reshape(p, 9, d) * dh[:, None, :]  # h'/λ (F n)_i (F n)_j
+        # Σ_d w (F n)_k n_l, one product with the fixed directions per k
+        dtau = np.stack([(w * a[:, None, k, :]) @ self.n for k in range(3)], axis=2).reshape(p, 3, 3, 3, 3)
+        M = (a * h[:, None, :]) @ self.n  # Σ_d h (F n)_j n_l
+        I = np.eye(3)
+        dtau += np.einsum("ik,pjl->pijkl", I, M) + np.einsum("jk,pil->pijkl", I, M)
+        dtau *= self.scale
         return tau, dtau
-
-    def commit(self):
-        pass
-
-    def rollback(self):
-        pass
-
-    def rebase(self):
-        pass
 
     def committed_fields(self):
         return {}

@@ -26,6 +26,7 @@ import numpy as np
 
 from fenicsfiber.coupling import GaussPoints, gauss_points, plug_in
 from fenicsfiber.materials import NeoHookean
+from fenicsfiber.materials.microscale import MicroscaleModelBase, PointReport
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
 from fenicsfiber.problem.loads import gel_traction
@@ -33,61 +34,40 @@ from fenicsfiber.problem.loads import gel_traction
 G, NU = 0.01, 0.3  # kPa and Poisson ratio (far from locking: full integration suits both)
 
 
-class Report:
-    """What ``evaluate`` says besides the stresses: failed points, work per point."""
-
-    def __init__(self, iterations, failures=()):
-        self.iterations, self.failures = iterations, list(failures)
-
-
-class NumpyNeoHookean:
+class NumpyNeoHookean(MicroscaleModelBase):
     """τ = G(F Fᵀ − I) + λ ln J I, from W = G/2 (I₁ − 3 − 2 ln J) + λ/2 (ln J)², with
     dτ_ij/dF_kl = G(δ_ik F_jl + F_il δ_jk) + λ F⁻¹_lk δ_ij, at ``points`` Gauss points.
 
     Its only state is the committed F, which ``iterations`` in the report compares with:
     1 where F moved from it (the work a stateful model would do there), 0 elsewhere.
-    ``rollback`` and ``rebase`` have nothing to do; ``committed_fields`` and
-    ``restore_fields`` (a ``RestartableModel``) let checkpoints save and restore it."""
+    ``rollback`` and ``rebase`` have nothing to do (``MicroscaleModelBase``);
+    ``committed_fields`` and ``restore_fields`` (a ``RestartableModel``) let checkpoints
+    save and restore it."""
 
     def __init__(self, points: int, G: float = G, nu: float = NU):
-        self._points, self.G, self.lame = points, G, 2.0 * G * nu / (1.0 - 2.0 * nu)
+        super().__init__(points)
+        self.G, self.lame = G, 2.0 * G * nu / (1.0 - 2.0 * nu)
         self._committed_F = np.tile(np.eye(3), (points, 1, 1))
         self._last_F = self._committed_F
 
-    @property
-    def points(self) -> int:
-        return self._points
-
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
+    def evaluate(self, F):
         I = np.eye(3)
         J = np.linalg.det(F)
         tau = self.G * (F @ np.swapaxes(F, 1, 2) - I) + self.lame * np.log(J)[:, None, None] * I
-        dtau = None
-        if tangent:
-            dtau = (self.G * (np.einsum("ik,njl->nijkl", I, F) + np.einsum("nil,jk->nijkl", F, I))
-                    + self.lame * np.einsum("nlk,ij->nijkl", np.linalg.inv(F), I))
+        dtau = (self.G * (np.einsum("ik,njl->nijkl", I, F) + np.einsum("nil,jk->nijkl", F, I))
+                + self.lame * np.einsum("nlk,ij->nijkl", np.linalg.inv(F), I))
         moved = np.any((F != self._committed_F).reshape(len(F), 9), axis=1).astype(np.int64)
         self._last_F = F.copy()
-        return tau, tau / J[:, None, None], dtau, Report(moved)
+        return tau, dtau, PointReport(moved)
 
     def commit(self):
         self._committed_F = self._last_F
-
-    def rollback(self):
-        pass
 
     def committed_fields(self):
         return {"F": (np.full(self.points, 9), self._committed_F.reshape(-1).copy())}
 
     def restore_fields(self, fields):
         self._committed_F = self._last_F = np.asarray(fields["F"][1], float).reshape(self.points, 3, 3)
-
-    def rebase(self):
-        pass
-
-    @property
-    def rebases_left(self) -> int:
-        return 0
 
 
 def neo_hookean(points: GaussPoints, G: float = G, nu: float = NU) -> NumpyNeoHookean:

@@ -9,6 +9,7 @@ import sys
 import time
 import tomllib
 
+from fenicsfiber import signals
 from fenicsfiber.errors import ConvergenceError, PluginError, SceneError, Terminated
 
 EPILOG = """output: under the scene's output.directory (default ./results): a traction run in
@@ -165,7 +166,7 @@ def main(argv=None) -> int:
         # remembered: should the exception be turned into another on its way out (by a
         # library), the run still ends as interrupted or terminated
         interrupted.append(signum)
-        raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+        signals.handler(signum, frame)
 
     from fenicsfiber.environment import check_dolfinx
 
@@ -210,8 +211,8 @@ def main(argv=None) -> int:
 INTERRUPTED_EXIT, TERMINATED_EXIT = 130, 143
 
 
-def _stopped(err, signals) -> int:
-    if isinstance(err, Terminated) or (err is None and signal.SIGTERM in signals):
+def _stopped(err, received) -> int:
+    if isinstance(err, Terminated) or (err is None and signal.SIGTERM in received):
         return _fail("terminated by SIGTERM (the last checkpoint, if any, is kept)", TERMINATED_EXIT)
     return _fail("interrupted (the last checkpoint, if any, is kept)", INTERRUPTED_EXIT)
 

@@ -49,9 +49,9 @@ def network_cache(tmp_path_factory):
     return Path(path)
 
 
-def central_difference(model, F, h, output=0):
-    """∂(model.evaluate(F)[output])/∂F by central differences of step h, each from the
-    committed state (rolled back after every evaluation): (points, 3, 3, 3, 3)."""
+def central_difference(stress, model, F, h):
+    """∂stress(F)/∂F by central differences of step h, each from the model's committed
+    state (rolled back after every evaluation): (points, 3, 3, 3, 3)."""
     import numpy as np
 
     fd = np.zeros(F.shape[:1] + (3, 3, 3, 3))
@@ -61,10 +61,15 @@ def central_difference(model, F, h, output=0):
             for sign in (1.0, -1.0):
                 Fp = F.copy()
                 Fp[:, k, m] += sign * h
-                pair.append(model.evaluate(Fp, raise_on_failure=False)[output])
+                pair.append(stress(Fp))
                 model.rollback()
             fd[..., k, m] = (pair[0] - pair[1]) / (2 * h)
     return fd
+
+
+def kirchhoff_of(network_model, output=0):
+    """τ (output 0) or σ (1) of a network model's solve, failures left as NaN."""
+    return lambda F: network_model.solve(F, raise_on_failure=False)[output]
 
 
 def stop_after(monkeypatch, steps):

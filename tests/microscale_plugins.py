@@ -22,8 +22,8 @@ class Forgetful:
     def points(self):
         return self._law.points
 
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
-        return self._law.evaluate(F, tangent, raise_on_failure)
+    def evaluate(self, F):
+        return self._law.evaluate(F)
 
     def commit(self):
         self._law.commit()
@@ -48,12 +48,11 @@ class Softening(NumpyNeoHookean):
         self._I1max = np.full(points.count, 3.0)
         self._last_I1 = self._I1max
 
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
-        tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
+    def evaluate(self, F):
+        tau, dtau, report = super().evaluate(F)
         g = 1.0 / (1.0 + self.a * (self._I1max - 3.0))
         self._last_I1 = np.einsum("nij,nij->n", F, F)
-        return (tau * g[:, None, None], sigma * g[:, None, None],
-                None if dtau is None else dtau * g[:, None, None, None, None], report)
+        return tau * g[:, None, None], dtau * g[:, None, None, None, None], report
 
     def commit(self):
         super().commit()
@@ -88,13 +87,13 @@ class Faulty(NumpyNeoHookean):
         super().__init__(points.count, G, nu)
         self.fault, self.calls = fault, 0
 
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
+    def evaluate(self, F):
         self.calls += 1
-        tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
+        tau, dtau, report = super().evaluate(F)
         if self.calls < 2:
-            return tau, sigma, dtau, report
+            return tau, dtau, report
         if self.fault == "plane":
-            return tau[:, :2, :2], sigma, dtau, report
+            return tau[:, :2, :2], dtau, report
         if self.fault == "none":
             return None
         raise ValueError("the law's table ends at stretch 1.001")

@@ -34,8 +34,9 @@ def random_F(count, size, seed=1):
 def test_tangent_is_the_derivative_of_the_stress():
     model = AffineFibers(5, FIBERS, 200)
     F = random_F(5, 0.3)
-    tau, _, dtau, _ = model.evaluate(F, tangent=True)
-    assert np.abs(central_difference(model, F, 1e-6) - dtau).max() <= 1e-7 * np.abs(dtau).max()
+    tau, dtau, _ = model.evaluate(F)
+    fd = central_difference(lambda F: model.evaluate(F)[0], model, F, 1e-6)
+    assert np.abs(fd - dtau).max() <= 1e-7 * np.abs(dtau).max()
     assert np.abs(tau - np.swapaxes(tau, 1, 2)).max() <= 1e-14 * np.abs(tau).max()
 
 

@@ -18,7 +18,7 @@ from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, SolverOptions
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
 from fenicsfiber.problem.loads import gel_traction
-from fenicsfiber.problem.protocols import TighteningMaterial
+from fenicsfiber.problem.protocols import MaterialLifecycle
 
 FIBERS = FiberParameters(EfAf=1.0, B=3.0, volume_fraction=0.01, fiber_radius=0.05)
 MATRIX = NeoHookean(G=0.010, nu=0.49)
@@ -323,13 +323,13 @@ def test_second_iterate_start_moves_the_start_once_more_then_stays():
 
 
 def test_tightened_growth_networks_resolve_their_stress_further_then_relax():
-    """TighteningMaterial: growth networks converged on their stress get stress_rtol × 1e-2
+    """MaterialLifecycle.tighten: growth networks converged on their stress get stress_rtol × 1e-2
     once (the same u re-evaluated, to another stress within the looser tolerance), then
     the scene's tolerance back (the first answer again, bit for bit: from the committed
     state); Delaunay networks, converged on their force, have nothing to tighten."""
     domain = box()
     material = NetworkStress(domain, growth_library(), GROWTH_FIBERS, MATRIX, GROWTH_SOLVER)
-    assert isinstance(material, TighteningMaterial)
+    assert isinstance(material, MaterialLifecycle)
     problem = HyperelasticProblem(domain, material, lambda V: ([], lambda load: None))
     problem.u.interpolate(lambda X: np.vstack([0.08 * X[1], -0.024 * X[1], 0 * X[0]]))
     assert material.update()

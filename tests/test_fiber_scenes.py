@@ -201,7 +201,7 @@ def test_library_cache_key_includes_the_generator_code(monkeypatch, network_cach
                                       if (network_cache / "networks").exists() else []))
     fiber_model.cached_library("delaunay", spec, MPI.COMM_WORLD)
     fiber_model.cached_library("delaunay", spec, MPI.COMM_WORLD)  # cached: no new file
-    monkeypatch.setattr(fiber_model, "source_digest", lambda files: "edited generator")
+    monkeypatch.setattr(fiber_model, "code_digest", lambda files: "edited generator")
     fiber_model.cached_library("delaunay", spec, MPI.COMM_WORLD)
     MPI.COMM_WORLD.barrier()
     after = set(p.name for p in (network_cache / "networks").glob(pattern))

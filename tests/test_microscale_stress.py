@@ -40,13 +40,13 @@ class ProbedNeoHookean(demo.NumpyNeoHookean):
         self.calls = {"evaluate": 0, "commit": 0, "rollback": 0, "rebase": 0}
         self._taken = 0
 
-    def evaluate(self, F, tangent=False, raise_on_failure=True):
+    def evaluate(self, F):
         self.calls["evaluate"] += 1
-        tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
+        tau, dtau, report = super().evaluate(F)
         if self.fail_at is not None and MPI.COMM_WORLD.rank == 0 and self.calls["evaluate"] > self.fail_after:
             tau[self.fail_at] = np.nan
             report.failures = [(self.fail_at, np.inf)] if self.reports_failure else []
-        return tau, sigma, dtau, report
+        return tau, dtau, report
 
     def commit(self):
         self.calls["commit"] += 1
@@ -131,9 +131,9 @@ def test_a_model_of_the_wrong_size_or_kind_is_refused():
 
 def test_a_model_answering_in_the_wrong_shape_is_named():
     class Flat(demo.NumpyNeoHookean):
-        def evaluate(self, F, tangent=False, raise_on_failure=True):
-            tau, sigma, dtau, report = super().evaluate(F, tangent, raise_on_failure)
-            return tau, sigma, dtau.reshape(len(F), 9, 9), report
+        def evaluate(self, F):
+            tau, dtau, report = super().evaluate(F)
+            return tau, dtau.reshape(len(F), 9, 9), report
 
     gel = demo.small_gel()
     material = MicroscaleStress(gel.mesh, Flat(gauss_points(gel.mesh).count))

@@ -5,11 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import central_difference
+from conftest import central_difference, kirchhoff_of
 from fenicsfiber.networks import FiberParameters, Network
 from fenicsfiber.networks.library import generate
-from fenicsfiber.networks.stress_measures import cauchy_tangent, first_piola, positive_part
-from fenicsfiber.networks.measures import boundary_forces, microstructure, volume_averaged_stress
+from fenicsfiber.networks.stress_measures import first_piola, positive_part
+from fenicsfiber.networks.measures import microstructure
+from network_oracles import boundary_forces, cauchy_tangent, volume_averaged_stress
 from fenicsfiber.networks.model import (
     CompiledLibrary,
     NetworkConvergenceError,
@@ -41,7 +42,7 @@ def ramp(model, F_final, steps=20, tangent=True, strict=True):
     n = model.points
     for s in np.linspace(1.0 / steps, 1.0, steps):
         F = np.tile(np.eye(3) + s * (F_final - np.eye(3)), (n, 1, 1))
-        out = model.evaluate(F, tangent=tangent, raise_on_failure=strict)
+        out = model.solve(F, tangent=tangent, raise_on_failure=strict)
         model.commit()
     return F, out
 
@@ -62,7 +63,7 @@ def test_single_fiber_stress_and_tangent():
     fibers = FiberParameters(EfAf=2.0, B=3.0, volume_fraction=0.01, fiber_radius=0.05)
     model = NetworkModel(CompiledLibrary([net]), fibers, [0])
     F = np.array([[1.1, 0.2, 0.0], [0.0, 0.95, 0.1], [0.0, 0.0, 1.02]])
-    tau, sigma, dtau, report = model.evaluate(F[None], tangent=True)
+    tau, sigma, dtau, report = model.solve(F[None], tangent=True)
     d = F @ (net.nodes[1] - net.nodes[0])
     l, L = np.linalg.norm(d), np.linalg.norm(net.nodes[1] - net.nodes[0])
     T = 2.0 / 3.0 * (np.exp(3.0 * 0.5 * ((l / L) ** 2 - 1)) - 1)
@@ -77,14 +78,14 @@ def test_single_fiber_stress_and_tangent():
             Fp, Fm = F.copy(), F.copy()
             Fp[k, m] += h
             Fm[k, m] -= h
-            fd = (model.evaluate(Fp[None])[0][0] - model.evaluate(Fm[None])[0][0]) / (2 * h)
+            fd = (model.solve(Fp[None])[0][0] - model.solve(Fm[None])[0][0]) / (2 * h)
             assert np.allclose(dtau[0, :, :, k, m], fd, rtol=1e-6, atol=1e-9 * np.abs(dtau).max())
 
 
 def test_identity_gives_zero_stress(library):
     kind, lib = library
     model = NetworkModel(lib, params(kind), np.arange(3))
-    tau, _, _, report = model.evaluate(np.tile(np.eye(3), (3, 1, 1)))
+    tau, _, _, report = model.solve(np.tile(np.eye(3), (3, 1, 1)))
     assert np.all(report.converged) and np.abs(tau).max() < 1e-12
 
 
@@ -96,7 +97,7 @@ def test_boundary_only_network_matches_affine_sum():
     net = Network(nodes, np.arange(30).reshape(-1, 2), np.ones(30, bool))
     fibers = FiberParameters(EfAf=1.5, B=3.0, volume_fraction=0.02, fiber_radius=0.1)
     F = np.array([[1.2, 0.1, 0.0], [0.05, 0.9, 0.0], [0.0, 0.1, 1.1]])
-    tau = NetworkModel(CompiledLibrary([net]), fibers, [0]).evaluate(F[None])[0][0]
+    tau = NetworkModel(CompiledLibrary([net]), fibers, [0]).solve(F[None])[0][0]
     x = nodes @ F.T
     a = fibers.rve_side(net.total_length)
     expected = volume_averaged_stress(x, boundary_forces(nodes, x, net.fibers, 1.5, 3.0), net.boundary, 1.0, a)
@@ -125,7 +126,7 @@ def test_equilibrium_symmetry_and_tangent(library, F_final):
     model = NetworkModel(lib, fibers, np.arange(3)[ok], TIGHT)  # replay the converged ones
     ramp(model, F_final, strict=False)
     dsigma = cauchy_tangent(tau, dtau, F)
-    fd = central_difference(model, F, 1e-5, output=1)
+    fd = central_difference(kirchhoff_of(model, output=1), model, F, 1e-5)
     good = np.all(np.isfinite(fd), axis=(1, 2, 3, 4))
     assert good.sum() >= 2
     assert np.abs(fd[good] - dsigma[good]).max() <= 1e-5 * np.abs(dsigma[good]).max()
@@ -144,7 +145,7 @@ def test_objectivity(library):
     two = NetworkModel(lib, params(kind), np.arange(3), TIGHT)
     for s in np.linspace(1.0 / 20, 1.0, 20):  # the same path, rotated at every step
         F = np.tile(R @ (np.eye(3) + s * (F_final - np.eye(3))), (3, 1, 1))
-        _, rotated, _, _ = two.evaluate(F, raise_on_failure=strict)
+        _, rotated, _, _ = two.solve(F, raise_on_failure=strict)
         two.commit()
     both = np.all(np.isfinite(sigma), axis=(1, 2)) & np.all(np.isfinite(rotated), axis=(1, 2))
     assert both.sum() >= 2
@@ -178,7 +179,7 @@ def test_commit_and_rollback(library):
     model = NetworkModel(lib, params(kind), [0])
     ramp(model, shear(0.1), steps=10, tangent=False)
     saved = model.x.copy()
-    model.evaluate(shear(0.11)[None])
+    model.solve(shear(0.11)[None])
     assert not np.array_equal(model.x, saved)
     model.rollback()
     assert np.array_equal(model.x, saved)
@@ -198,28 +199,28 @@ def test_rebase_moves_the_start_until_commit_or_rollback(library):
     assert isinstance(model, MicroscaleModel)
     ramp(model, shear(0.1), steps=5, tangent=False)
     F1, F2, F3 = (np.tile(shear(g), (3, 1, 1)) for g in (0.14, 0.141, 0.16))
-    committed_F2 = model.evaluate(F2)
-    model.evaluate(F1)
+    committed_F2 = model.solve(F2)
+    model.solve(F1)
     assert model.rebases_left == 1
     model.rebase()
     assert model.rebases_left == 0
-    rebased_F2 = model.evaluate(F2)
+    rebased_F2 = model.solve(F2)
     assert rebased_F2[3].iterations.sum() < committed_F2[3].iterations.sum()
     change = np.abs(rebased_F2[0] - committed_F2[0]).max() / np.abs(committed_F2[0]).max()
     assert change <= 1e-8  # measured: growth 1.4e-9 (stress_rtol 1e-9), Delaunay 8.7e-14
-    model.evaluate(F3)
-    assert np.array_equal(model.evaluate(F2)[0], rebased_F2[0])  # still from F1's state
+    model.solve(F3)
+    assert np.array_equal(model.solve(F2)[0], rebased_F2[0])  # still from F1's state
     model.rollback()
-    assert np.array_equal(model.evaluate(F2)[0], committed_F2[0])
+    assert np.array_equal(model.solve(F2)[0], committed_F2[0])
     assert model.rebases_left == 1
-    model.evaluate(F1)
+    model.solve(F1)
     model.rebase()
-    model.evaluate(F2)
+    model.solve(F2)
     model.commit()
     assert model.rebases_left == 1
     fresh = NetworkModel(lib, params(kind), [0, 1, 2], options)
     fresh.restore_fields(model.committed_fields())
-    assert np.array_equal(model.evaluate(F3)[0], fresh.evaluate(F3)[0])
+    assert np.array_equal(model.solve(F3)[0], fresh.solve(F3)[0])
 
 
 def test_secant_start_saves_iterations_and_keeps_the_stress(library):
@@ -239,15 +240,15 @@ def test_secant_start_saves_iterations_and_keeps_the_stress(library):
         for step in range(1, 7):
             F = np.tile(np.eye(3), (len(points), 1, 1))
             F[:, 0, 1], F[:, 2, 2] = 0.04 * step, 1.0 - 0.01 * step
-            tau, _, _, report = model.evaluate(F)
-            assert np.array_equal(model.evaluate(F)[0], tau)
+            tau, _, _, report = model.solve(F)
+            assert np.array_equal(model.solve(F)[0], tau)
             steps[secant].append(int(report.iterations.sum()))
             model.commit()
         steps[secant].append(tau)
         fresh = NetworkModel(lib, params(kind), points, model.options)
         fresh.restore_fields(model.committed_fields())
         F[:, 0, 1] += 0.04
-        assert np.array_equal(model.evaluate(F)[0], fresh.evaluate(F)[0])
+        assert np.array_equal(model.solve(F)[0], fresh.solve(F)[0])
     saved = sum(steps[False][2:6]) - sum(steps[True][2:6])  # measured: growth 414 of 1464, Delaunay 8 of 88
     assert saved > 0 if kind == "growth" else saved >= 0
     assert np.abs(steps[True][6] - steps[False][6]).max() <= 1e-4 * np.abs(steps[False][6]).max()
@@ -271,7 +272,7 @@ def test_predictor_that_raises_the_energy_is_not_used():
     def answer(**changed):
         fresh = NetworkModel(lib, params("delaunay"), points, TIGHT)
         fresh.restore_fields({**fields, **{name: (fields[name][0], flat) for name, flat in changed.items()}})
-        tau, _, _, report = fresh.evaluate(F)
+        tau, _, _, report = fresh.solve(F)
         return tau, report.iterations
 
     predicted = answer()
@@ -292,7 +293,7 @@ def test_committed_state_moves_to_a_fresh_model(library):
     fresh = NetworkModel(lib, params(kind), [0, 1, 2, 1])
     fresh.restore_fields(original.committed_fields())
     F = np.tile(shear(0.25), (4, 1, 1))
-    (tau_a, _, dtau_a, _), (tau_b, _, dtau_b, _) = (m.evaluate(F, tangent=True, raise_on_failure=False)
+    (tau_a, _, dtau_a, _), (tau_b, _, dtau_b, _) = (m.solve(F, tangent=True, raise_on_failure=False)
                                                     for m in (original, fresh))
     assert np.array_equal(tau_a, tau_b, equal_nan=True) and np.array_equal(dtau_a, dtau_b, equal_nan=True)
     with pytest.raises(ValueError, match="does not fit these networks"):  # (the fingerprint guards the placement)
@@ -313,8 +314,8 @@ def test_linearised_points_are_second_order_accurate():
         F = F0 + eps * np.array([[0.3, 1.0, 0.0], [0.2, -0.4, 0.1], [0.0, 0.5, 0.2]])
         mask = model.barely_moved(F)
         assert mask.all()
-        lin, _, dlin, report = model.evaluate(F, tangent=True, linearise=mask)
-        exact, _, _, _ = model.evaluate(F, tangent=True)
+        lin, _, dlin, report = model.solve(F, tangent=True, linearise=mask)
+        exact, _, _, _ = model.solve(F, tangent=True)
         assert report.linearised.all() and not report.iterations.any()
         errors.append(np.abs(lin - exact).max() / np.abs(exact).max())
     assert errors[0] < 5e-2 and 3.0 < errors[0] / errors[1] < 5.0 and 3.0 < errors[1] / errors[2] < 5.0
@@ -322,7 +323,7 @@ def test_linearised_points_are_second_order_accurate():
     assert not model.barely_moved(far).any()
     model.rollback()
     with pytest.raises(ValueError, match="only points with a committed solve"):
-        NetworkModel(CompiledLibrary(networks), params("delaunay"), [0], options).evaluate(
+        NetworkModel(CompiledLibrary(networks), params("delaunay"), [0], options).solve(
             shear(0.01)[None], tangent=True, linearise=np.ones(1, bool))
 
 
@@ -336,7 +337,7 @@ def test_networks_with_short_fibers_converge_at_tiny_strain():
     slopes = {}
     for strain in (1e-5, 1e-7, 1e-9):
         model = NetworkModel(CompiledLibrary(networks), params("delaunay"), np.arange(8))
-        tau, _, _, report = model.evaluate(np.tile(shear(strain), (8, 1, 1)), tangent=True, raise_on_failure=False)
+        tau, _, _, report = model.solve(np.tile(shear(strain), (8, 1, 1)), tangent=True, raise_on_failure=False)
         assert report.converged.all(), f"strain {strain}: {report.failures}"
         slopes[strain] = tau[:, 0, 1] / strain
     for strain in (1e-7, 1e-9):  # linear regime: the same shear modulus per network
@@ -348,8 +349,8 @@ def test_failed_network_is_reported_never_used(library):
     model = NetworkModel(lib, params(kind), np.arange(3), SolverOptions(max_iterations=1, predictor=False))
     F = np.tile(shear(0.3), (3, 1, 1))
     with pytest.raises(NetworkConvergenceError, match="did not converge"):
-        model.evaluate(F)
-    tau, _, _, report = model.evaluate(F, raise_on_failure=False)
+        model.solve(F)
+    tau, _, _, report = model.solve(F, raise_on_failure=False)
     assert len(report.failures) > 0
     assert np.all(np.isnan(tau[~report.converged]))
 
@@ -375,7 +376,7 @@ def test_uniaxial_stretch_aligns_fibers():
 def test_bad_deformation_rejected(F, message):
     model = NetworkModel(CompiledLibrary([single_fiber_network()]), params("delaunay"), [0])
     with pytest.raises(ValueError, match=message):
-        model.evaluate(F)
+        model.solve(F)
 
 
 def test_bad_model_input():
@@ -395,7 +396,7 @@ def test_piola_tangent_of_network_stress(library):
     model = NetworkModel(lib, params(kind), [0, 1], TIGHT)
     F, _ = ramp(model, shear(0.15), steps=5, tangent=False)
     F = F + 0.01 * np.random.default_rng(2).standard_normal((2, 3, 3))
-    tau, _, dtau, _ = model.evaluate(F, tangent=True)
+    tau, _, dtau, _ = model.solve(F, tangent=True)
     P, dP = first_piola(tau, dtau, F)
     h = 1e-6
     for k in range(3):
@@ -404,7 +405,7 @@ def test_piola_tangent_of_network_stress(library):
             for sign in (1.0, -1.0):
                 Fh = F.copy()
                 Fh[:, k, m] += sign * h
-                pair.append(first_piola(model.evaluate(Fh)[0], dtau, Fh)[0])
+                pair.append(first_piola(model.solve(Fh)[0], dtau, Fh)[0])
             fd = (pair[0] - pair[1]) / (2 * h)
             assert np.allclose(dP[..., k, m], fd, rtol=1e-4, atol=1e-6 * np.abs(dP).max())
 

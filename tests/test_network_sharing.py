@@ -13,7 +13,7 @@ from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError, SceneError
 from fenicsfiber.coupling.network_sharing import (NetworkShare, ShareFailure, SharedNetworkModel, _answer, _merge,
-                                                  _remote_error, _split, _start, _told)
+                                                  _split, _start)
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
@@ -65,18 +65,18 @@ def test_shares_answer_what_one_model_of_every_point_answers():
         if command != "evaluate":
             getattr(whole, command)()
             for share in shares:
-                share.apply(command, ())
+                getattr(share, command)()
             continue
         F = np.eye(3) + scale * direction
-        tau, _, dtau, report = whole.evaluate(F, tangent=True, raise_on_failure=False)
+        tau, _, dtau, report = whole.solve(F, tangent=True, raise_on_failure=False)
         assert report.converged.all() and report.iterations.sum() > 0
         for share in shares:
-            t, dt, part, _ = share.apply("evaluate", (F, True, None))
+            t, dt, part, _ = share.solve(F, True, None)
             assert np.array_equal(t, tau[share.mine]) and np.array_equal(dt, dtau[share.mine])
             assert np.array_equal(part.iterations, report.iterations[share.mine])
     fields = whole.committed_fields()
     for name, (sizes, flat) in fields.items():
-        parts = [(share.mine, *share.apply("committed_fields", ())[name]) for share in shares]
+        parts = [(share.mine, *share.committed_fields()[name]) for share in shares]
         merged = _merge(13, parts)
         assert np.array_equal(merged[0], sizes) and np.array_equal(merged[1], flat), name
 
@@ -116,25 +116,6 @@ def test_parallel_names_its_choices():
         load_scene(GROWTH, {"network.parallel": "scatter"})
 
 
-@pytest.mark.parametrize("err", [SceneError("network.count: bad"), ConvergenceError("no convergence", 0.25),
-                                 KeyboardInterrupt(), OSError(13, "Permission denied", "/x"),
-                                 OSError("network library /x: cannot write"), ValueError("bug")])
-def test_the_other_ranks_end_with_rank_0s_error(err):
-    """What the CLI reads of it (its class, for the exit code; message, load, file name)
-    comes back on the ranks that only solved networks."""
-    again = _remote_error(*_told(err))
-    kind = RuntimeError if type(err) is ValueError else type(err)
-    assert type(again) is kind
-    if isinstance(err, (SceneError, ConvergenceError, OSError)):
-        assert str(again) == str(err)
-    if isinstance(err, ConvergenceError):
-        assert again.last_converged_load == 0.25
-    if isinstance(err, OSError):
-        assert (again.errno, again.strerror, again.filename) == (err.errno, err.strerror, err.filename)
-    if type(err) is ValueError:  # a bug: an internal error everywhere, naming it
-        assert "ValueError: bug" in str(again)
-
-
 def test_a_share_that_cannot_start_answers_its_failure():
     """Told to rank 0 in the gather the others wait in, not raised on the spot (which would
     leave them waiting)."""
@@ -152,11 +133,10 @@ def test_ctrl_c_in_a_share_is_answered_and_ends_the_run_as_interrupted():
     library = growth_library(2)
     share, _ = _start(0, 1, (library, FIBERS, np.array([0, 1, 1]), SolverOptions()))
 
-    def interrupted(command, args):
+    def interrupted(share):
         raise KeyboardInterrupt
 
-    share.apply = interrupted
-    answer = _answer(share, "commit", ())
+    answer = _answer(share, interrupted, ())
     assert isinstance(answer, ShareFailure) and answer.interrupted
 
     class TwoRanks:  # rank 1 answers that it was interrupted

@@ -4,7 +4,7 @@ the stress criterion, and the tether regularisation with its reported fallback."
 import numpy as np
 import pytest
 
-from conftest import central_difference
+from conftest import central_difference, kirchhoff_of
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
@@ -38,7 +38,7 @@ def test_small_strain_stress_is_linear_down_to_tiny_strains(delaunay):
     moduli = []
     for gamma in (1e-8, 1e-6, 1e-5):
         model = NetworkModel(delaunay, fibers(3.0), np.arange(2))
-        tau, _, _, report = model.evaluate(shear(gamma, 2))
+        tau, _, _, report = model.solve(shear(gamma, 2))
         assert report.iterations.min() >= 1  # the affine guess is not accepted
         moduli.append(tau[:, 0, 1] / gamma)
     assert np.allclose(moduli[0], moduli[2], rtol=1e-4) and np.allclose(moduli[1], moduli[2], rtol=1e-5)
@@ -52,11 +52,11 @@ def test_stress_criterion_saves_steps_and_keeps_the_stress(growth):
     for name, options in (("force", SolverOptions(max_iterations=2000)),
                           ("stress", SolverOptions(stress_rtol=1e-6, max_iterations=2000))):
         model = NetworkModel(growth, fibers(0.2), np.arange(4), options)
-        tau, _, _, report = model.evaluate(F)
+        tau, _, _, report = model.solve(F)
         # the stress is that of an equilibrium: re-solving tightly from there moves it by < 1e-4
         tight = NetworkModel(growth, fibers(0.2), np.arange(4), TIGHT)
         tight.x[:], tight.F_last[:] = model.x, model.F_last
-        tau_tight = tight.evaluate(F)[0]
+        tau_tight = tight.solve(F)[0]
         assert np.abs(tau - tau_tight).max() <= 1e-4 * np.abs(tau_tight).max()
         steps[name] = report.iterations.sum()
     assert steps["stress"] < steps["force"]
@@ -67,17 +67,17 @@ def test_tether_tangent_matches_finite_differences(growth):
                                                                            max_iterations=2000))
     F = shear(0.2, 4)
     F[:, 1, 1] = 0.95
-    tau, _, dtau, report = model.evaluate(F, tangent=True)
+    tau, _, dtau, report = model.solve(F, tangent=True)
     model.commit()
-    fd = central_difference(model, F, 1e-6)
+    fd = central_difference(kirchhoff_of(model), model, F, 1e-6)
     assert report.converged.all() and np.isfinite(fd).all()
     assert np.abs(fd - dtau).max() <= 1e-5 * np.abs(dtau).max()
 
 
 def test_tether_changes_the_stress_little_at_finite_strain(growth):
     F = shear(0.3, 4)
-    plain = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(max_iterations=2000)).evaluate(F)[0]
-    tethered = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(tether=1e-6, max_iterations=2000)).evaluate(F)[0]
+    plain = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(max_iterations=2000)).solve(F)[0]
+    tethered = NetworkModel(growth, fibers(0.2), np.arange(4), SolverOptions(tether=1e-6, max_iterations=2000)).solve(F)[0]
     assert np.abs(tethered - plain).max() <= 1e-3 * np.abs(plain).max()
 
 
@@ -88,23 +88,23 @@ def test_fallback_tether_is_reported(growth):
     F = np.eye(3) + 1e-4 * np.random.default_rng(3).standard_normal((40, 3, 3))
     points = np.arange(40) % 4
     options = dict(max_iterations=20, predictor=False)
-    plain = NetworkModel(growth, fibers(0.2), points, SolverOptions(**options)).evaluate(F, raise_on_failure=False)[3]
+    plain = NetworkModel(growth, fibers(0.2), points, SolverOptions(**options)).solve(F, raise_on_failure=False)[3]
     assert plain.failures
     model = NetworkModel(growth, fibers(0.2), points, SolverOptions(fallback_tether=1e-2, **options))
-    tau, _, _, report = model.evaluate(F)
+    tau, _, _, report = model.solve(F)
     r = report.regularised
     assert r.any() and report.converged.all() and not r[plain.converged].any()
     # once regularised, a point goes straight to the tether (kept by commit, restored by rollback)
     assert np.array_equal(model.prefer_tether, r)
     model.rollback()
     assert not model.prefer_tether.any()
-    model.evaluate(F)
+    model.solve(F)
     model.commit()
-    again = model.evaluate(F * (1 + 1e-6))[3]
+    again = model.solve(F * (1 + 1e-6))[3]
     assert again.regularised[r].all()  # no plain attempts first: only the tethered solve's steps
     assert again.iterations[r].max() < np.percentile(report.iterations[r], 50)
     direct = NetworkModel(growth, fibers(0.2), points, SolverOptions(tether=1e-2, max_iterations=2000, predictor=False))
-    expected = direct.evaluate(F)[0]
+    expected = direct.solve(F)[0]
     assert np.allclose(tau[r], expected[r], rtol=1e-5, atol=1e-6 * np.abs(expected[r]).max())
 
 
@@ -122,12 +122,12 @@ def test_failed_tethered_retry_escalates_the_tether(growth):
     points = np.arange(40) % 4
     options = dict(max_iterations=3, predictor=False)
     tau, _, _, report = NetworkModel(growth, fibers(0.2), points,
-                                     SolverOptions(fallback_tether=1e-3, **options)).evaluate(F)
+                                     SolverOptions(fallback_tether=1e-3, **options)).solve(F)
     assert report.converged.all() and report.regularised.any()
     matches = []
     for strength in (1e-3, 1e-2, 1e-1):
         direct = NetworkModel(growth, fibers(0.2), points,
-                              SolverOptions(tether=strength, max_iterations=2000, predictor=False)).evaluate(F)[0]
+                              SolverOptions(tether=strength, max_iterations=2000, predictor=False)).solve(F)[0]
         scale = np.abs(direct).reshape(40, -1).max(axis=1)
         matches.append(np.abs(tau - direct).reshape(40, -1).max(axis=1) <= 1e-5 * scale)
     matches = np.array(matches)[:, report.regularised]
@@ -148,7 +148,7 @@ def test_limit_point_under_compression_is_passed_along_negative_curvature():
     for s in np.arange(0.008, 0.4, 0.008):
         F = np.eye(3)[None].copy()
         F[0, 0, 0] = 1.0 - s
-        _, _, _, report = model.evaluate(F, tangent=True, raise_on_failure=False)
+        _, _, _, report = model.solve(F, tangent=True, raise_on_failure=False)
         assert report.converged.all(), (1.0 - s, report.failures)
         steps.append(report.iterations[0])
         model.commit()
@@ -182,7 +182,7 @@ def test_converged_states_are_minima_not_saddles(growth):
     escapes = 0
     for s in np.linspace(1.0, 0.9, 6)[1:]:
         F = np.tile(np.diag([s, s**-0.5, s**-0.5]), (4, 1, 1))
-        _, _, _, report = model.evaluate(F, tangent=True)
+        _, _, _, report = model.solve(F, tangent=True)
         model.commit()
         escapes += report.saddle_escapes.sum()
         for point in range(4):

@@ -7,12 +7,8 @@ import pytest
 
 from fenicsfiber.errors import SceneError
 from fenicsfiber.networks import FiberParameters, Network, fiber_force, fiber_stiffness, load_library, save_library
-from fenicsfiber.networks.measures import (
-    alignment_2d,
-    boundary_forces,
-    orientation_tensor,
-    volume_averaged_stress,
-)
+from fenicsfiber.networks.measures import alignment_2d, orientation_tensor
+from network_oracles import boundary_forces, volume_averaged_stress
 
 
 def face_points(rng, n):

@@ -15,6 +15,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from fenicsfiber.errors import ConvergenceError
+from fenicsfiber.materials.lifecycle import QuadraturePointBase
 from fenicsfiber.materials import NeoHookean
 from fenicsfiber.mesh import GelGeometry, build_gel_mesh
 from fenicsfiber.problem import HyperelasticProblem, solve_load_path
@@ -26,10 +27,8 @@ from fenicsfiber.problem.protocols import QuadraturePointMaterial
 LAW = NeoHookean(G=1.0, nu=0.3)  # kPa; ν far from locking: the whole energy at the 8 points
 
 
-class NoisyGaussPointStress:
+class NoisyGaussPointStress(QuadraturePointBase):
     """P(F) = ∂W/∂F + δ‖∂W/∂F‖ sin(1e9 F) at the 2×2×2 Gauss points, dP/dF of W only."""
-
-    matrix = None
 
     def __init__(self, domain, noise: float):
         self.domain, self.noise = domain, noise
@@ -76,7 +75,7 @@ class NoisyGaussPointStress:
 
 
 class TighteningNoisyStress(NoisyGaussPointStress):
-    """The same, with noise ÷ 100 once tightened (a TighteningMaterial)."""
+    """The same, with noise ÷ 100 once tightened (its ``tighten``)."""
 
     def __init__(self, domain, noise: float):
         super().__init__(domain, noise)

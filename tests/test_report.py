@@ -14,7 +14,7 @@ from mpi4py import MPI
 
 from conftest import REPO
 from fenicsfiber.errors import SceneError
-from fenicsfiber.networks.measures import boundary_forces
+from network_oracles import boundary_forces
 from fenicsfiber.scenes import load_scene
 from fenicsfiber.scenes.comparison import run_comparison
 from fenicsfiber.scenes.report import write_report

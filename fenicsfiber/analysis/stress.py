@@ -16,7 +16,6 @@ from dolfinx.la import InsertMode
 
 from fenicsfiber import jit
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
-from fenicsfiber.problem.protocols import QuadraturePointMaterial
 
 
 def max_principal(sigma: np.ndarray) -> np.ndarray:
@@ -37,7 +36,7 @@ class StressSampler:
         shape_at_gauss = q1.tabulate(0, self.points)[0, :, :, 0]  # (points, nodes)
         self._extrapolate = np.linalg.inv(shape_at_gauss)
         # stresses supplied at the Gauss points, and / or a UFL energy (a fiber model's matrix)
-        self._supplied = isinstance(problem.material, QuadraturePointMaterial)
+        self._supplied = problem.supplied_at_points
         self._full = self._reduced = None
         if problem.energy_full is None:
             return

@@ -40,6 +40,7 @@ from mpi4py import MPI
 
 from fenicsfiber import jit
 from fenicsfiber.errors import PluginError
+from fenicsfiber.materials.lifecycle import QuadraturePointBase
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
 from fenicsfiber.problem.protocols import MicroscaleModel, MicroscaleReport, PointFields, RestartableModel
 from fenicsfiber.networks.stress_measures import first_piola
@@ -82,7 +83,7 @@ def gauss_points(domain) -> GaussPoints:
     return GaussPoints(reference, cells, original, keys, positions)
 
 
-class MicroscaleStress:
+class MicroscaleStress(QuadraturePointBase):
     """A ``QuadraturePointMaterial`` whose stress a ``MicroscaleModel`` supplies.
 
     ``matrix`` is a continuum ``StrainEnergy`` (kPa) that the problem adds at the macro
@@ -224,12 +225,11 @@ class MicroscaleStress:
     # --- what a model with more to say replaces (NetworkStress) -----------------
     def _evaluate(self, F):
         """(τ, dτ/dF, report) of the model at F (points, 3, 3)."""
-        returned = self.model.evaluate(F, tangent=True, raise_on_failure=False)
-        if not (isinstance(returned, tuple) and len(returned) == 4):
+        returned = self.model.evaluate(F)
+        if not (isinstance(returned, tuple) and len(returned) == 3):
             raise PluginError(f"{type(self.model).__name__}.evaluate returned {_described(returned)}, expected "
-                              "the tuple (τ, σ, dτ/dF, report) (MicroscaleModel)")
-        tau, _, dtau, report = returned
-        return tau, dtau, report
+                              "the tuple (τ, dτ/dF, report) (MicroscaleModel)")
+        return returned
 
     def _counts(self, report) -> list[int]:
         """This rank's counts of an evaluation to sum over the ranks with the failures."""

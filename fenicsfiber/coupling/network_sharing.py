@@ -2,7 +2,7 @@
 (``[network] parallel = "round_robin"``, the default): results independent of the rank
 count, bit for bit.
 
-With the mesh partitioned (``"partition"``, the default) each rank assembles its cells and
+With the mesh partitioned (``"partition"``) each rank assembles its cells and
 solves their networks, and a 2-rank run sums the macro residual in another order than a
 1-rank run: round-off that the floppy growth networks amplify, through their non-unique
 equilibria, to ~1e-5 in ū_FA (README, "Deterministic micro states").  Here rank 0 solves
@@ -13,8 +13,8 @@ the same code.  The networks' work is spread evenly whatever the partition would
 given, and the macro assembly and linear solve (a few per cent of a fiber run) are
 serial.
 
-Rank 0 holds a ``SharedNetworkModel``, which is a NetworkModel to the coupling and
-the analysis; each call goes to every rank's ``NetworkShare`` (rank 0's included) as one
+Rank 0 holds a ``SharedNetworkModel``, which is a ``NetworkSolver``
+(``fenicsfiber.problem.protocols``) to the coupling and the analysis as NetworkModel is; each call goes to every rank's ``NetworkShare`` (rank 0's included) as one
 broadcast command and comes back as one gather.  The other ranks run ``serve_networks``
 until rank 0 ends the run (``NetworkService``), and end with rank 0's error if it had one.
 """
@@ -26,8 +26,9 @@ import traceback
 
 import numpy as np
 
-from fenicsfiber.errors import ConvergenceError, SceneError, Terminated
+from fenicsfiber.errors import Terminated
 from fenicsfiber.networks.model import NetworkConvergenceError, NetworkModel, Report, SolverOptions
+from fenicsfiber.parallel import described, rebuilt
 
 def share_points(rank: int, size: int, points: int) -> np.ndarray:
     """The points rank ``rank`` of ``size`` solves: every ``size``-th, from ``rank`` on."""
@@ -35,34 +36,47 @@ def share_points(rank: int, size: int, points: int) -> np.ndarray:
 
 
 class NetworkShare:
-    """One rank's share of the points: every ``size``-th, from ``rank`` on, as a NetworkModel."""
+    """One rank's share of the points: every ``size``-th, from ``rank`` on, as a NetworkModel.
+    Rank 0's ``SharedNetworkModel`` calls its methods on every rank (``_call``); each
+    takes and returns whole-problem arrays cut to and from the share."""
 
     def __init__(self, rank: int, size: int, library, fibers, network_of_point, options):
         self.mine = share_points(rank, size, len(network_of_point))
         self.model = NetworkModel(library, fibers, np.asarray(network_of_point)[self.mine], options)
 
-    def apply(self, command: str, args: tuple):
-        model = self.model
-        if command == "evaluate":
-            F, tangent, linearise = args
-            started = time.perf_counter()
-            tau, _, dtau, report = model.evaluate(F[self.mine], tangent, raise_on_failure=False,
-                                                  linearise=None if linearise is None else linearise[self.mine])
-            return tau, dtau, report, time.perf_counter() - started
-        if command == "barely_moved":
-            return model.barely_moved(args[0][self.mine])
-        if command in ("commit", "rollback", "rebase"):
-            return getattr(model, command)()
-        if command == "options":
-            model.options = args[0]
-            return None
-        if command == "committed_fields":
-            return model.committed_fields()
-        if command == "restore_fields":
-            return model.restore_fields({name: _split(self.mine, *value) for name, value in args[0].items()})
-        if command == "x":
-            return model.x
-        raise ValueError(f"unknown network command {command!r}")
+    def solve(self, F, tangent, linearise):
+        started = time.perf_counter()
+        tau, _, dtau, report = self.model.solve(F[self.mine], tangent, raise_on_failure=False,
+                                                linearise=None if linearise is None else linearise[self.mine])
+        return tau, dtau, report, time.perf_counter() - started
+
+    def barely_moved(self, F):
+        return self.model.barely_moved(F[self.mine])
+
+    def commit(self):
+        self.model.commit()
+
+    def rollback(self):
+        self.model.rollback()
+
+    def rebase(self):
+        self.model.rebase()
+
+    def set_options(self, options):
+        self.model.options = options
+
+    def committed_fields(self):
+        return self.model.committed_fields()
+
+    def restore_fields(self, fields):
+        self.model.restore_fields({name: _split(self.mine, *value) for name, value in fields.items()})
+
+    def x(self):
+        return self.model.x
+
+
+#: The share's methods that leave the positions as they were (``SharedNetworkModel.x`` is kept).
+_READING = (NetworkShare.x, NetworkShare.barely_moved, NetworkShare.committed_fields)
 
 
 class SharedNetworkModel:
@@ -73,21 +87,22 @@ class SharedNetworkModel:
         self.network_of_point = np.asarray(network_of_point, np.int64)
         self._options = options or SolverOptions()
         self.shares = [share_points(rank, comm.size, self.points) for rank in range(comm.size)]  # points by rank
-        self._call("start", library, fibers, self.network_of_point, self._options)
+        self._call(_start, library, fibers, self.network_of_point, self._options)
         sizes = library.ndof[self.network_of_point]
         self.x_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._x = None  # the points' interior positions, gathered when first read after a change
         self.rank_seconds = np.zeros(comm.size)  # each rank's seconds in its share's evaluations
 
     # --- the calls, on every rank ---------------------------------------------
-    def _call(self, command: str, *args):
-        """Run ``command`` on every rank's share; the answers by rank (rank 0's own
-        included); a share that raised raises here, naming its rank."""
-        self.comm.bcast((command, args), root=0)
-        if command == "start":
+    def _call(self, method, *args):
+        """Call the NetworkShare ``method`` (the function itself, or ``_start``) on every
+        rank's share; the answers by rank (rank 0's own included); a share that raised
+        raises here, naming its rank."""
+        self.comm.bcast((method, args), root=0)
+        if method is _start:
             self._local, answer = _start(0, self.comm.size, args)
         else:
-            answer = _answer(self._local, command, args)
+            answer = _answer(self._local, method, args)
         answers = self.comm.gather(answer, root=0)  # also after a failure here: the others wait in it
         failures = [(rank, value) for rank, value in enumerate(answers) if isinstance(value, ShareFailure)]
         if any(value.terminated for _, value in failures):
@@ -96,7 +111,7 @@ class SharedNetworkModel:
             raise KeyboardInterrupt  # Ctrl-C reached a rank in its share: the run ends as interrupted
         for rank, value in failures:
             raise RuntimeError(f"network share of rank {rank} failed: {value.message}\n{value.trace}")
-        if command not in ("x", "barely_moved", "committed_fields"):
+        if method not in _READING:
             self._x = None
         return answers
 
@@ -111,7 +126,7 @@ class SharedNetworkModel:
 
     @options.setter
     def options(self, options) -> None:
-        self._call("options", options)
+        self._call(NetworkShare.set_options, options)
         self._options = options
 
     @property
@@ -120,21 +135,32 @@ class SharedNetworkModel:
         return self._local.model.rebases_left
 
     def rebase(self) -> None:
-        self._call("rebase")
+        self._call(NetworkShare.rebase)
 
     def commit(self) -> None:
-        self._call("commit")
+        self._call(NetworkShare.commit)
 
     def rollback(self) -> None:
-        self._call("rollback")
+        self._call(NetworkShare.rollback)
 
     def barely_moved(self, F) -> np.ndarray:
         out = np.zeros(self.points, np.bool_)
-        for mine, part in zip(self.shares, self._call("barely_moved", np.asarray(F))):
+        for mine, part in zip(self.shares, self._call(NetworkShare.barely_moved, np.asarray(F))):
             out[mine] = part
         return out
 
-    def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True, linearise=None):
+    def evaluate(self, F):
+        """(τ, dτ/dF, report) at F (MicroscaleModel), as NetworkModel.evaluate."""
+        tau, _, dtau, report = self.solve(F, tangent=True, raise_on_failure=False)
+        return tau, dtau, report
+
+    def balance(self) -> dict:
+        """Max/mean over the ranks of their seconds in the network kernel and of their points."""
+        seconds, points = self.rank_seconds, np.array([len(share) for share in self.shares])
+        return {"network_kernel_imbalance": float(seconds.max() / seconds.mean()) if seconds.mean() > 0 else 1.0,
+                "network_points_imbalance": float(points.max() / points.mean()) if points.sum() > 0 else 1.0}
+
+    def solve(self, F, tangent: bool = False, raise_on_failure: bool = True, linearise=None):
         F = np.ascontiguousarray(F, dtype=np.float64)
         n = self.points
         tau = np.empty((n, 3, 3))
@@ -142,7 +168,7 @@ class SharedNetworkModel:
         report = Report(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
                         np.empty(n, np.bool_))
         lin = None if linearise is None else np.asarray(linearise, np.bool_)
-        for rank, (mine, (t, dt, part, seconds)) in enumerate(zip(self.shares, self._call("evaluate", F, tangent,
+        for rank, (mine, (t, dt, part, seconds)) in enumerate(zip(self.shares, self._call(NetworkShare.solve, F, tangent,
                                                                                               lin))):
             tau[mine] = t
             if tangent:
@@ -155,19 +181,19 @@ class SharedNetworkModel:
         return tau, tau / np.linalg.det(F)[:, None, None], dtau, report
 
     def committed_fields(self) -> dict:
-        parts = self._call("committed_fields")
+        parts = self._call(NetworkShare.committed_fields)
         return {name: _merge(self.points, [(mine, *part[name]) for mine, part in zip(self.shares, parts)])
                 for name in parts[0]}
 
     def restore_fields(self, fields) -> None:
-        self._call("restore_fields", fields)
+        self._call(NetworkShare.restore_fields, fields)
 
     @property
     def x(self) -> np.ndarray:
         """Every point's interior positions (the last evaluation's), as NetworkModel.x."""
         if self._x is None:
             sizes = np.diff(self.x_ptr)
-            parts = self._call("x")
+            parts = self._call(NetworkShare.x)
             self._x = _merge(self.points, [(mine, sizes[mine], x) for mine, x in zip(self.shares, parts)])[1]
         return self._x
 
@@ -190,9 +216,13 @@ def _start(rank: int, size: int, args):
         return None, ShareFailure(err)
 
 
-def _answer(share, command, args):
+def _stop(error):
+    """The command that ends ``serve_networks`` (with rank 0's error, if any)."""
+
+
+def _answer(share, method, args):
     try:
-        return share.apply(command, args)
+        return method(share, *args)
     # told to rank 0, which ends the run on every rank; Ctrl-C too: raised here, it would leave
     # rank 0 waiting in the gather for this rank's answer
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001
@@ -230,15 +260,15 @@ def serve_networks(comm) -> None:
     then raise its error, if it had one, so that every rank ends alike."""
     share = None
     while True:
-        command, args = comm.bcast(None, root=0)
-        if command == "stop":
+        method, args = comm.bcast(None, root=0)
+        if method is _stop:
             if args[0] is not None:
-                raise _remote_error(*args[0])
+                raise rebuilt(*args[0])
             return
-        if command == "start":
+        if method is _start:
             share, answer = _start(comm.rank, comm.size, args)
         else:
-            answer = _answer(share, command, args)
+            answer = _answer(share, method, args)
         comm.gather(answer, root=0)
 
 
@@ -257,36 +287,7 @@ class NetworkService:
         return self
 
     def __exit__(self, kind, err, tb):
-        self.comm.bcast(("stop", (None if err is None else _told(err),)), root=0)
+        self.comm.bcast((_stop, (None if err is None else described(err),)), root=0)
         return False
 
 
-def _told(err: BaseException) -> tuple:
-    """Rank 0's error as the other ranks rebuild it (``_remote_error``): of the kinds the
-    CLI tells apart by exit code, so that every rank ends with rank 0's."""
-    if isinstance(err, SceneError):
-        return "scene", str(err), ()
-    if isinstance(err, ConvergenceError):
-        return "convergence", str(err), (err.last_converged_load,)
-    if isinstance(err, Terminated):
-        return "terminate", "", ()
-    if isinstance(err, KeyboardInterrupt):
-        return "interrupt", "", ()
-    if isinstance(err, OSError):
-        return "os", str(err), (err.errno, err.strerror, err.filename)
-    return "other", f"{type(err).__name__}: {err}", ()
-
-
-def _remote_error(kind: str, message: str, details: tuple) -> BaseException:
-    if kind == "scene":
-        return SceneError(message)
-    if kind == "convergence":
-        return ConvergenceError(message, *details)
-    if kind == "terminate":
-        return Terminated()
-    if kind == "interrupt":
-        return KeyboardInterrupt()
-    if kind == "os":
-        errno, strerror, filename = details
-        return OSError(errno, strerror, filename) if errno is not None else OSError(message)
-    return RuntimeError(f"rank 0 failed: {message}")

@@ -4,8 +4,9 @@
 turns F into τ and dτ/dF (static condensation).  The neo-Hookean matrix term is a UFL
 energy that HyperelasticProblem adds with the scene's volumetric rule (``matrix``); it
 is not part of the quadrature functions.  Beyond a plain microscale model, the networks
-may linearise barely moved points (``LinearisingMaterial``), tighten their stress
-tolerance for a failed step's retries (``TighteningMaterial``), leave a network at a
+may linearise barely moved points (``linearised_last``, ``set_exact``), tighten their
+stress tolerance for a failed step's retries (``tighten``, ``relax``: the
+``MaterialLifecycle`` of ``fenicsfiber.problem.protocols``), leave a network at a
 saddle whose tangent the stability test must not read, and restart from a checkpoint on
 any rank count (``RestartableMaterial``).
 
@@ -28,7 +29,7 @@ from fenicsfiber.networks.placement import network_assignment
 _log = logging.getLogger(__name__)
 
 #: A failed load step's retries converge the growth networks' stress this much tighter
-#: (TighteningMaterial).  Measured at h = 200 µm, the first step (λ 0.2) with stress_rtol
+#: (``tighten``).  Measured at h = 200 µm, the first step (λ 0.2) with stress_rtol
 #: 1e-4: the noise-limited state was a saddle of the macro energy in 2 of 6 runs of the same
 #: scene (one eigenvalue below −1e-3 of the tangent's diagonal; once rejected, cut back, and
 #: rejected again at λ 0.1), in neither of 2 runs at 1e-6.
@@ -65,14 +66,13 @@ class NetworkStress(RestartableMicroscaleStress):
         self._linearised_last = False  # the last update linearised some point (on some rank)
         self._stuck = np.zeros(0, np.int64)  # slots of the networks left at a saddle, last update
         self._exact_stuck = None  # their exact tangent while the saddle test reads the other
-        self._scene_options = None  # the scene's solver options while tightened (TighteningMaterial)
+        self._scene_options = None  # the scene's solver options while tightened (``tighten``)
 
     # --- MicroscaleStress's hooks ---------------------------------------------
     def _evaluate(self, F):
         if self._linearise is None:
             self._linearise = np.zeros(len(F), np.bool_) if self._exact else self.model.barely_moved(F)
-        tau, _, dtau, report = self.model.evaluate(F, tangent=True, raise_on_failure=False,
-                                                   linearise=self._linearise)
+        tau, _, dtau, report = self.model.solve(F, tangent=True, raise_on_failure=False, linearise=self._linearise)
         linearised = int(report.linearised.sum())
         self._solves += (len(F) - linearised, linearised)
         return tau, dtau, report
@@ -123,7 +123,7 @@ class NetworkStress(RestartableMicroscaleStress):
             dP[self._stuck] = self._exact_stuck
             self._exact_stuck = None
 
-    # --- TighteningMaterial ---------------------------------------------------
+    # --- MaterialLifecycle: a more accurate stress ------------------------------
     def tighten(self) -> bool:
         """Growth networks (converged on their stress) get ``stress_rtol`` × TIGHTEN_FACTOR
         for the retries of a failed load step; networks converged on their force alone
@@ -142,7 +142,7 @@ class NetworkStress(RestartableMicroscaleStress):
             self.model.options, self._scene_options = self._scene_options, None
             self._forget_evaluation()
 
-    # --- LinearisingMaterial (SolverOptions.skip_tol) -------------------------
+    # --- MaterialLifecycle: linearised points (SolverOptions.skip_tol) ---------
     def linearised_last(self) -> bool:
         """Whether the last update linearised some network instead of solving it (the same
         on every rank)."""
@@ -184,18 +184,7 @@ class NetworkStress(RestartableMicroscaleStress):
                 # point evaluations linearised from the committed solve (SolverOptions.skip_tol)
                 "network_solves_skipped_fraction": float(skipped[1] / max(skipped.sum(), 1)),
                 "network_saddle_escapes": comm.allreduce(self._saddle_escapes, op=MPI.SUM),
-                **super().solver_summary(), **self._shared_balance()}
-
-    def _shared_balance(self) -> dict:
-        """Networks solved on every rank for a macro problem on one (network_sharing.py):
-        the balance of the ranks' network time and points, not of this one rank's."""
-        from fenicsfiber.coupling.network_sharing import SharedNetworkModel
-
-        if not isinstance(self.model, SharedNetworkModel):
-            return {}
-        seconds, points = self.model.rank_seconds, np.array([len(share) for share in self.model.shares])
-        return {"network_kernel_imbalance": float(seconds.max() / seconds.mean()) if seconds.mean() > 0 else 1.0,
-                "network_points_imbalance": float(points.max() / points.mean()) if points.sum() > 0 else 1.0}
+                **super().solver_summary(), **self.model.balance()}
 
     def _over_ranks(self, per_step: list[int]) -> list[int]:
         """A per committed step count (``_regularised``, ``_at_saddle``) summed over the

@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.io.run_folder import RunFolder, collective, finish_interrupted_swap
+from fenicsfiber.io.run_folder import RunFolder, finish_interrupted_swap
+from fenicsfiber.parallel import on_rank0
 from fenicsfiber.io.tables import write_json
 from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
 from fenicsfiber.problem.protocols import RestartableMaterial
@@ -120,8 +121,11 @@ class Checkpoint:
     def exists(self) -> bool:
         """Whether there is a checkpoint (collective), after finishing a swap of it that a
         kill left halfway (``run_folder.finish_interrupted_swap``)."""
-        collective(self.comm, finish_interrupted_swap, self.path)
-        return self.comm.bcast((self.path / "checkpoint.json").exists() if self.comm.rank == 0 else None, root=0)
+        return on_rank0(self.comm, self._look)
+
+    def _look(self) -> bool:
+        finish_interrupted_swap(self.path)
+        return (self.path / "checkpoint.json").exists()
 
     def save(self, problem, path: LoadPath, steps: int) -> None:
         """Collective: the state after the last converged step of ``path``."""
@@ -156,9 +160,7 @@ class Checkpoint:
     def load(self, problem) -> LoadPath:
         """Restore ``problem`` (u, material) and return the load path to continue.
         Collective; SceneError if the checkpoint was made by other physics or code."""
-        meta = self.comm.bcast(self._checked() if self.comm.rank == 0 else None, root=0)
-        if isinstance(meta, SceneError):
-            raise meta
+        meta = on_rank0(self.comm, self._checked)
         if meta.get("format") != FORMAT or meta.get("scene_fingerprint") != self.fingerprint:
             raise SceneError(f"the checkpoint {self.path} was made by another scene or code version "
                              f"(fingerprint {meta.get('scene_fingerprint')}, this run {self.fingerprint}); "
@@ -179,25 +181,24 @@ class Checkpoint:
         return SceneError(f"the checkpoint {self.path} is corrupt: {what}; it is left as it is (run without "
                           "--resume to start again, which replaces it)")
 
-    def _checked(self) -> dict | SceneError:
+    def _checked(self) -> dict:
         """checkpoint.json, with every file it names matching its checksum (rank 0)."""
         meta_path = self.path / "checkpoint.json"
         try:
             meta = json.loads(meta_path.read_text())
         except (OSError, ValueError) as err:
-            return self._corrupt(f"{meta_path.name} cannot be read ({err})")
+            raise self._corrupt(f"{meta_path.name} cannot be read ({err})") from None
         if not isinstance(meta, dict):
-            return self._corrupt(f"{meta_path.name} holds no JSON object")
+            raise self._corrupt(f"{meta_path.name} holds no JSON object")
         if meta.get("format") != FORMAT:
             return meta  # refused as another code version by the caller
         for name, digest in (meta.get("sha256") or {}).items():
-            path = self.path / name
             try:
-                actual = _sha256(path)
+                actual = _sha256(self.path / name)
             except OSError as err:
-                return self._corrupt(f"{name} cannot be read ({err.strerror or err})")
+                raise self._corrupt(f"{name} cannot be read ({err.strerror or err})") from None
             if actual != digest:
-                return self._corrupt(f"{name} does not match its checksum (truncated or overwritten)")
+                raise self._corrupt(f"{name} does not match its checksum (truncated or overwritten)")
         return meta
 
     def _load_keyed(self, files, keys):
@@ -209,4 +210,4 @@ class Checkpoint:
             raise self._corrupt(f"its arrays cannot be read ({type(err).__name__}: {err})") from None
 
     def remove(self) -> None:
-        collective(self.comm, shutil.rmtree, self.path, True)
+        on_rank0(self.comm, shutil.rmtree, self.path, True)

@@ -13,7 +13,7 @@ with a warning.  A run killed between the two renames that swap its results in
 leaves ``<folder>.replaced`` and no ``<folder>``; the next run of the folder finishes
 that swap (or, with no finished staging folder, puts the old results back).
 
-Every file-system step is done by rank 0 and its outcome broadcast, so an error
+Every file-system step is done by rank 0 through ``parallel.on_rank0``, so an error
 (an output directory that cannot be written) reaches every rank at the same point
 instead of leaving the others waiting in a collective call.
 """
@@ -31,22 +31,10 @@ import time
 from pathlib import Path
 
 from fenicsfiber.errors import SceneError, Terminated
+from fenicsfiber.parallel import on_rank0
 from fenicsfiber.io.tables import write_json
 
 _log = logging.getLogger(__name__)
-
-
-def collective(comm, action, *args):
-    """``action(*args)`` on rank 0; its OSError, if any, is raised on every rank."""
-    error = None
-    if comm.rank == 0:
-        try:
-            action(*args)
-        except OSError as err:
-            error = (err.errno, err.strerror or str(err), str(err.filename or ""))
-    error = comm.bcast(error, root=0)
-    if error is not None:
-        raise OSError(*error)
 
 
 def folder_name(name: str, thickness: float | None = None) -> str:
@@ -101,7 +89,7 @@ class FolderLock:
         self._mine = None
 
     def __enter__(self):
-        collective(self.comm, self._take)
+        on_rank0(self.comm, self._take)
         return self
 
     def _take(self) -> None:
@@ -213,7 +201,7 @@ class RunFolder:
             probe.unlink()
 
         try:
-            collective(self.comm, stage)
+            on_rank0(self.comm, stage)
         except BaseException:
             if self.lock is not None:
                 self.lock.__exit__()
@@ -235,7 +223,7 @@ class RunFolder:
                 shutil.rmtree(self.failed, ignore_errors=True)
                 replace_folder(self.path, self.final)
 
-            collective(self.comm, commit)
+            on_rank0(self.comm, commit)
             return False
         # no collective call here: the other ranks may not have failed
         if self.comm.rank == 0 and self.path.exists() and not self.keep_failed:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fenicsfiber.networks.energy_terms import add_boundary_virial, fiber_stiffness
+from fenicsfiber.networks.energy_terms import add_boundary_virial, fiber_block
 from fenicsfiber.networks.sparse_ldl import solve_columns
 
 
@@ -42,7 +42,7 @@ def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowi
         add_boundary_virial(pos, node_dof, p, q, T, n, inv_a2, tau)
         add_boundary_virial(X, node_dof, p, q, T, n, 1.0, M)
         if need_z and (dp >= 0 or dq >= 0):
-            fiber_stiffness(k, T, l, n, Kf)
+            fiber_block(k, T, l, n, Kf)
             a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
             da = node_dof[a]
             for r in range(3):
@@ -78,7 +78,7 @@ def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowi
         if node_dof[p] >= 0 and node_dof[q] >= 0:
             continue
         l, T, k, n = state[f, 0], state[f, 1], state[f, 2], state[f, 3:]
-        fiber_stiffness(k, T, l, n, Kf)
+        fiber_block(k, T, l, n, Kf)
         for a, o in ((p, q), (q, p)):
             if node_dof[a] >= 0:
                 continue

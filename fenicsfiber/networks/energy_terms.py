@@ -10,6 +10,8 @@ import math
 import numpy as np
 from numba import njit
 
+from fenicsfiber.networks.fiber_law import tension, tension_and_stiffness
+
 GAUSS_S = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 GAUSS_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
 
@@ -35,17 +37,8 @@ def fiber_state(pos, fibers, L, EfAf, B, f, out_n):
     l = math.sqrt(l2)
     for i in range(3):
         out_n[i] /= l
-    lam = l / L[f]
-    ex = math.exp(0.5 * B * (lam * lam - 1.0))
-    T = EfAf / B * (ex - 1.0)
-    k = EfAf * lam * ex / L[f]
-    return l, T, k
-
-
-@njit(cache=True)
-def fiber_force(l, L, EfAf, B):
-    lam = l / L
-    return EfAf / B * math.expm1(0.5 * B * (lam * lam - 1.0))
+    T, dT_dstretch = tension_and_stiffness(l / L[f], EfAf, B)
+    return l, T, dT_dstretch / L[f]
 
 
 #: Columns of a fiber-state row (``assemble`` fills one per fiber): length l, tension T,
@@ -101,7 +94,7 @@ def assemble(pos, fibers, L, EfAf, B, node_dof, fiber_map, g, vals, vals_mod, st
 
 
 @njit(cache=True)
-def fiber_stiffness(k, T, l, n, out):
+def fiber_block(k, T, l, n, out):
     """out = ∂(T n)/∂x_end = (k − T/l) n ⊗ n + (T/l) I: the 3×3 block of one fiber."""
     geo = T / l
     for r in range(3):
@@ -197,7 +190,7 @@ def energy_change(pos, step, X, node_dof, fibers, L, EfAf, B, F, kt):
         dl = num / (l0 + l1)
         acc = 0.0
         for s in range(3):
-            acc += GAUSS_W[s] * fiber_force(l0 + GAUSS_S[s] * dl, L[f], EfAf, B)
+            acc += GAUSS_W[s] * tension((l0 + GAUSS_S[s] * dl) / L[f], EfAf, B)
         dU += dl * acc
         size += abs(dl * acc)
     dU += tether_energy_change(pos, step, X, node_dof, F, kt)
@@ -235,7 +228,7 @@ def stress_change(pos, step, node_dof, fibers, state):
             continue
         a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
         da = node_dof[a]
-        fiber_stiffness(k, T, l, n, Kf)
+        fiber_block(k, T, l, n, Kf)
         for r in range(3):
             df[r] = Kf[r, 0] * step[da] + Kf[r, 1] * step[da + 1] + Kf[r, 2] * step[da + 2]
         for i in range(3):

@@ -2,6 +2,11 @@
 
 F_f = (Ef Af / B)(exp(B E) − 1), E = (λ² − 1)/2, λ = l/L; the same law in
 compression.  dF_f/dλ = Ef Af λ exp(B E).
+
+The law is written once, as the numba functions ``tension`` and
+``tension_and_stiffness`` that the network kernel calls fiber by fiber; ``fiber_force``
+and ``fiber_stiffness`` are the same functions over numpy arrays.  exp(B E) − 1 is
+``expm1``: exact in its last digits next to the rest length, where F_f is small.
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import njit
 
 from fenicsfiber.errors import SceneError
 from fenicsfiber.validation import require_positive
@@ -44,14 +50,40 @@ class FiberParameters:
         return math.sqrt(total_length * self.fiber_area / self.volume_fraction)
 
 
-def fiber_force(stretch, EfAf: float, B: float):
-    """Axial fiber force (nN) at stretch λ = l/L; positive in tension."""
+@njit(cache=True)
+def tension(stretch: float, EfAf: float, B: float) -> float:
+    """Axial fiber force F_f (nN) at stretch λ = l/L; positive in tension."""
+    return EfAf / B * math.expm1(0.5 * B * (stretch * stretch - 1.0))
+
+
+@njit(cache=True)
+def tension_and_stiffness(stretch: float, EfAf: float, B: float) -> tuple[float, float]:
+    """(F_f, dF_f/dλ) in nN at stretch λ."""
+    exponent = 0.5 * B * (stretch * stretch - 1.0)
+    return EfAf / B * math.expm1(exponent), EfAf * stretch * math.exp(exponent)
+
+
+@njit(cache=True)
+def _over_array(stretch, EfAf, B, force, stiffness):
+    for i in range(stretch.size):
+        force[i], stiffness[i] = tension_and_stiffness(stretch[i], EfAf, B)
+
+
+def _law(stretch, EfAf: float, B: float):
     stretch = np.asarray(stretch, dtype=float)
-    green = 0.5 * (stretch**2 - 1.0)
-    return EfAf / B * np.expm1(B * green)
+    flat = np.ascontiguousarray(stretch).ravel()
+    force, stiffness = np.empty_like(flat), np.empty_like(flat)
+    _over_array(flat, float(EfAf), float(B), force, stiffness)
+    if stretch.ndim == 0:
+        return float(force[0]), float(stiffness[0])
+    return force.reshape(stretch.shape), stiffness.reshape(stretch.shape)
+
+
+def fiber_force(stretch, EfAf: float, B: float):
+    """Axial fiber force (nN) at stretch λ = l/L (an array or a number); positive in tension."""
+    return _law(stretch, EfAf, B)[0]
 
 
 def fiber_stiffness(stretch, EfAf: float, B: float):
-    """dF_f/dλ (nN)."""
-    stretch = np.asarray(stretch, dtype=float)
-    return EfAf * stretch * np.exp(0.5 * B * (stretch**2 - 1.0))
+    """dF_f/dλ (nN) at stretch λ (an array or a number)."""
+    return _law(stretch, EfAf, B)[1]

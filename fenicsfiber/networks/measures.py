@@ -1,4 +1,4 @@
-"""Network measures: orientation tensors, alignment α, boundary-sum stress (MODEL.md §3, §4)."""
+"""Network measures: orientation tensors, alignment α, fiber forces (MODEL.md §3, §4)."""
 
 from __future__ import annotations
 
@@ -29,27 +29,6 @@ def alignment_2d(nodes, fibers) -> tuple[float, np.ndarray]:
     principal direction (unit 2-vector)."""
     values, vectors = np.linalg.eigh(orientation_tensor_2d(nodes, fibers))
     return float(1.0 - values[0] / values[1]), vectors[:, 1]
-
-
-def boundary_forces(reference, deformed, fibers, EfAf: float, B: float) -> np.ndarray:
-    """Force (nN) the fibers exert on each node at the deformed positions, (n, 3)."""
-    L = np.linalg.norm(reference[fibers[:, 1]] - reference[fibers[:, 0]], axis=1)
-    d = deformed[fibers[:, 1]] - deformed[fibers[:, 0]]
-    l = np.linalg.norm(d, axis=1)
-    t = fiber_force(l / L, EfAf, B)[:, None] * d / l[:, None]  # pulls node 0 towards node 1 in tension
-    force = np.zeros_like(deformed)
-    np.add.at(force, fibers[:, 0], t)
-    np.add.at(force, fibers[:, 1], -t)
-    return force
-
-
-def volume_averaged_stress(deformed, nodal_force, boundary, J: float, rve_side: float) -> np.ndarray:
-    """σ_ij = (1/(J a²)) Σ_b x_i^b f_j^b (kPa) with f the force on the network's boundary
-    nodes from outside, i.e. minus the fibers' pull on them; a is the physical side (µm).
-
-    Lengths are nondimensional (x̂ = x/a, forces in nN) so σ = Σ x̂ f / (J a³ / a)."""
-    external = -nodal_force[boundary]
-    return np.einsum("bi,bj->ij", deformed[boundary], external) / (J * rve_side**2)
 
 
 def fiber_forces(reference, deformed, fibers, EfAf: float, B: float) -> np.ndarray:

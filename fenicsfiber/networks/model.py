@@ -1,8 +1,9 @@
 """Batched network constitutive model: one network per quadrature point (kPa, nondimensional F).
 
-``NetworkModel.evaluate(F)`` equilibrates every point's network in parallel (numba
+``NetworkModel.solve(F)`` equilibrates every point's network in parallel (numba
 prange) and returns τ = Jσ, σ and, on request, the consistent tangent dτ/dF.  It
-implements ``fenicsfiber.problem.protocols.MicroscaleModel``: every evaluation starts
+implements ``fenicsfiber.problem.protocols.NetworkSolver`` (a ``MicroscaleModel`` whose
+``evaluate(F)`` is ``solve`` with the tangent): every evaluation starts
 from the committed state (interior node positions, dx/dF predictor, tether choice),
 never from the previous trial, so τ is a function of F and the committed state alone;
 ``commit()`` after a converged macro step takes the last evaluation's state,
@@ -269,13 +270,22 @@ class NetworkModel:
 
     def barely_moved(self, F) -> np.ndarray:
         """Points whose F is within ``SolverOptions.skip_tol`` (largest component) of the F of
-        their committed solve, which has a tangent: those ``evaluate`` may linearise."""
+        their committed solve, which has a tangent: those ``solve`` may linearise."""
         if not self.options.skip_tol > 0:
             return np.zeros(self.points, np.bool_)
         dF = np.abs(np.asarray(F) - self._committed["F_last"]).reshape(self.points, 9).max(axis=1)
         return self._committed["has_base"] & (dF <= self.options.skip_tol)
 
-    def evaluate(self, F, tangent: bool = False, raise_on_failure: bool = True, linearise=None):
+    def evaluate(self, F):
+        """(τ, dτ/dF, report) at F: ``solve`` with the tangent, failed points NaN (MicroscaleModel)."""
+        tau, _, dtau, report = self.solve(F, tangent=True, raise_on_failure=False)
+        return tau, dtau, report
+
+    def balance(self) -> dict:
+        """Nothing to balance: every point is solved here (NetworkSolver)."""
+        return {}
+
+    def solve(self, F, tangent: bool = False, raise_on_failure: bool = True, linearise=None):
         """τ (points, 3, 3), σ, dτ/dF (points, 3, 3, 3, 3) or None, Report.
 
         Points whose network did not converge get NaN stress; with ``raise_on_failure``
@@ -375,5 +385,5 @@ def compile_kernels() -> str:
     model = NetworkModel(CompiledLibrary([network]), FiberParameters(1.0, 1.0, 0.01, 0.05), [0])
     F = np.array([[[1.01, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])
     for tangent in (False, True):
-        model.evaluate(F, tangent=tangent, raise_on_failure=False)
+        model.solve(F, tangent=tangent, raise_on_failure=False)
     return os.environ.get("NUMBA_CACHE_DIR", "")

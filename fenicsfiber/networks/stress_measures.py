@@ -28,10 +28,3 @@ def positive_part(dP):
     A[negative] = np.einsum("nij,nj,nkj->nik", vectors[negative], np.maximum(values[negative], 0.0),
                             vectors[negative])
     return A.reshape(np.shape(dP))
-
-
-def cauchy_tangent(tau, dtau, F):
-    """dσ/dF for σ = τ / J:  dσ/dF = (dτ/dF − τ ⊗ F⁻ᵀ) / J."""
-    J = np.linalg.det(F)
-    Finv_T = np.swapaxes(np.linalg.inv(F), -1, -2)
-    return (dtau - np.einsum("nij,nkl->nijkl", tau, Finv_T)) / J[:, None, None, None, None]

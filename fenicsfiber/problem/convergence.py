@@ -32,6 +32,7 @@ import logging
 import numpy as np
 from petsc4py import PETSc
 
+from fenicsfiber import signals
 from fenicsfiber.errors import SceneError
 
 #: Safety factor of the residual's round-off floor over ε·‖diag K‖·h_max.
@@ -71,6 +72,7 @@ class ScaledConvergence:
         self.noise_limited = False  # the last solve converged on its step, its residual stagnated
         self.stall = None  # where the last solve stagnated, if it hit its iteration limit so (facts only)
         self._h_max = h_max
+        self._comm = comm
         self._last_fnorm = np.inf
         self._log = comm.rank == 0  # `fenicsfiber run --verbose`: why a solve stalls
 
@@ -100,6 +102,7 @@ class ScaledConvergence:
                 f"at least {factor:.3g}-fold")
 
     def __call__(self, snes, it, norms):
+        signals.raise_pending(self._comm)  # every rank here together: a signal ends the solve on all
         xnorm, ynorm, fnorm = norms
         reason = PETSc.SNES.ConvergedReason
         if not (np.isfinite(fnorm) and np.isfinite(self.load_scale)):  # never a tolerance of inf

@@ -33,19 +33,15 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from fenicsfiber import jit
+from fenicsfiber import jit, signals
 from fenicsfiber.errors import SceneError
+from fenicsfiber.problem.callbacks import CallbackGuard
 from fenicsfiber.problem.convergence import ScaledConvergence
 from fenicsfiber.problem.distortion import CRUSHED_J, VolumeChange
 from fenicsfiber.problem.inertia import TangentInertia
 from fenicsfiber.problem.nullspace import rigid_body_modes
-from fenicsfiber.problem.protocols import (
-    LinearisingMaterial,
-    QuadraturePointMaterial,
-    StrainEnergy,
-    TighteningMaterial,
-    UFLStress,
-)
+# a module, not its name: materials.lifecycle imports the protocols of this package
+from fenicsfiber.materials import lifecycle as material_lifecycle
 from fenicsfiber.validation import require_choice
 
 #: Quadrature degree of the full 2×2×2 Gauss rule on hexahedra (basix).
@@ -122,27 +118,17 @@ class HyperelasticProblem:
         # the last solve failed on the microscale's accuracy: it stagnated on the stress noise,
         # or its converged state was a saddle of a tangent the material supplied
         self.accuracy_limited = False
-        self._callback_error = None  # raised inside a SNES callback, raised again after the solve
+        self._guard = CallbackGuard()  # an exception raised inside a SNES callback, raised after the solve
 
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         # energies are functions of H = ∇u (StrainEnergy): the stress keeps its digits at small strain
         self.H = ufl.variable(ufl.grad(self.u))
         self.F = ufl.Identity(3) + self.H
+        self._lifecycle = lifecycle = material_lifecycle.lifecycle_of(material)
         dx_full = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": FULL_DEGREE})
-        residual, jacobian, energy = 0, None, None
-        if isinstance(material, QuadraturePointMaterial):  # stress supplied at the Gauss points
-            residual, jacobian = material.forms(self.u, v, du)
-            energy = material.matrix
-        elif isinstance(material, UFLStress):
-            if rule != "full":
-                raise SceneError("solver.volumetric_integration must be 'full' for a stress without an "
-                                 "energy split (no volumetric part to integrate apart)")
-            residual = ufl.inner(material.first_piola(self.F), ufl.grad(v)) * dx_full
-        elif isinstance(material, StrainEnergy):
-            energy = material
-        else:
-            raise TypeError(f"{type(material).__name__} implements none of StrainEnergy, UFLStress, "
-                            "QuadraturePointMaterial (fenicsfiber.problem.protocols)")
+        residual, jacobian = lifecycle.supplied_forms(self.u, v, du, self.F, dx_full, rule)
+        residual = 0 if residual is None else residual
+        energy = lifecycle.energy
         self.energy_full = self.energy_reduced = None
         if energy is not None:
             check_locking(rule, energy.nu)
@@ -180,69 +166,40 @@ class HyperelasticProblem:
         cells = self._volume.cells
         h_max = self.domain.comm.allreduce(float(self.domain.h(3, cells).max()) if len(cells) else 0.0, op=MPI.MAX)
         # a UFL energy of ∇u alone keeps relative precision; a stress formed from F does not
-        from_F = not isinstance(self.material, StrainEnergy) or isinstance(self.material, QuadraturePointMaterial)
-        self._convergence = ScaledConvergence(self.domain.comm, h_max, absolute_roundoff=from_F)
-        self._b = fem_petsc.create_vector(self.V)
-        self._x = fem_petsc.create_vector(self.V)
-        self._A = fem_petsc.create_matrix(self.jacobian_form)
+        absolute = self._lifecycle.supplied_at_points or self._lifecycle.energy is None
+        self._convergence = ScaledConvergence(self.domain.comm, h_max, absolute_roundoff=absolute)
+        self._nonlinear = self._nonlinear_problem()
+        self._snes, self._A = self._nonlinear.solver, self._nonlinear.A
+        self._b, self._x = self._nonlinear.b, self._nonlinear.x
         self._near_null_space = rigid_body_modes(self.V)
         self._A.setNearNullSpace(self._near_null_space)  # for algebraic multigrid (GAMG); LU ignores it
-        self._snes = self._create_snes()
         self._inertia = TangentInertia(self.domain.comm) if self.parameters["reject_saddles"] else None
 
     # --- SNES --------------------------------------------------------------
-    def _create_snes(self):
-        # a prefix of its own, removed once read: options never leak into the next problem
+    def _nonlinear_problem(self) -> fem_petsc.NonlinearProblem:
+        """DOLFINx's NonlinearProblem over the compiled forms (its SNES, matrix, vectors and
+        options under a prefix of its own, removed once read), with this problem's residual
+        (the material update, the load and its scale), Jacobian (the round-off floor), the
+        convergence test and the step damping as its SNES callbacks."""
         prefix = f"{self.parameters['petsc_options_prefix']}{next(_problem_ids)}_"
-        opts = PETSc.Options()
-        for key, value in self.parameters["petsc_options"].items():
-            opts[f"{prefix}{key}"] = value
-        snes = PETSc.SNES().create(self.domain.comm)
-        snes.setOptionsPrefix(prefix)
-        snes.setFunction(self._guarded(self._assemble_residual, self._poison_residual), self._b)
-        snes.setJacobian(self._guarded(self._assemble_jacobian, self._identity_jacobian), self._A)
+        options = self.parameters["petsc_options"]
         try:
-            snes.setFromOptions()
+            problem = fem_petsc.NonlinearProblem(self.residual_form, self.u, bcs=self.bcs, J=self.jacobian_form,
+                                                 petsc_options_prefix=prefix, petsc_options=options)
         except PETSc.Error as err:
-            snes.destroy()
-            raise SceneError(f"solver.petsc_options: PETSc rejected {self.parameters['petsc_options']} "
-                             f"(error code {err.ierr}; PETSc's own message is above)") from None
+            raise SceneError(f"solver.petsc_options: PETSc rejected {options} (error code {err.ierr}; "
+                             "PETSc's own message is above)") from None
         finally:
-            for key in self.parameters["petsc_options"]:
-                opts.delValue(f"{prefix}{key}")
-        snes.setConvergenceTest(self._guarded(self._convergence, self._stop))
-        snes.setLineSearchPreCheck(self._guarded(self._damp_step, lambda x, y: None))
-        return snes
-
-    def _guarded(self, callback, on_error):
-        """``callback`` for SNES: an exception raised in it (a plug-in's error, Ctrl-C) is
-        kept and re-raised by ``solve`` once SNES has returned (PETSc would turn it into
-        its own error 101 and print it twice); ``on_error(*args)`` answers SNES instead,
-        so that the solve stops at its next convergence test."""
-        def call(*args):
-            try:
-                if self._callback_error is not None:
-                    return on_error(*args)
-                return callback(*args)
-            except BaseException as err:  # noqa: BLE001 - every one is raised again after the solve
-                self._callback_error = err
-                return on_error(*args)
-
-        return call
-
-    @staticmethod
-    def _poison_residual(snes, x, b):
-        b.set(np.nan)
-
-    @staticmethod
-    def _identity_jacobian(snes, x, A, P):
-        A.zeroEntries()
-        A.shift(1.0)
-        A.assemble()
-
-    @staticmethod
-    def _stop(snes, it, norms):
-        return PETSc.SNES.ConvergedReason.DIVERGED_USER
+            database = PETSc.Options()
+            for key in options:  # DOLFINx 0.11's own tidy-up leaves them in the database (measured)
+                database.delValue(f"{prefix}{key}")
+        snes = problem.solver
+        guard = self._guard
+        snes.setFunction(guard.residual(self._assemble_residual), problem.b)
+        snes.setJacobian(guard.jacobian(self._assemble_jacobian), problem.A)
+        snes.setConvergenceTest(guard.convergence_test(self._convergence))
+        snes.setLineSearchPreCheck(guard.precheck(self._damp_step))
+        return problem
 
     def _set_state(self, x):
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -253,7 +210,7 @@ class HyperelasticProblem:
         self._set_state(x)
         with b.localForm() as b_local:
             b_local.set(0.0)
-        if isinstance(self.material, QuadraturePointMaterial) and not self.material.update():
+        if not self._lifecycle.update():
             b.set(np.nan)  # a network failed: SNES stops with DIVERGED_FUNCTION_NANORINF, the step is cut
             return
         fem_petsc.assemble_vector(b, self.residual_form)
@@ -266,9 +223,7 @@ class HyperelasticProblem:
         fem_petsc.set_bc(b, self.bcs, x, -1.0)
 
     def _assemble_jacobian(self, snes, x, A, P):
-        A.zeroEntries()
-        fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
-        A.assemble()
+        fem_petsc.assemble_jacobian(snes, x, A, P, self.u, self.jacobian_form, None, self.bcs)
         diagonal = A.getDiagonal()
         self._convergence.roundoff_from(diagonal.norm())
         diagonal.destroy()
@@ -314,27 +269,29 @@ class HyperelasticProblem:
 
     def commit(self) -> None:
         """Accept the current state (microscale states of a quadrature-point material)."""
-        if isinstance(self.material, QuadraturePointMaterial):
-            self.material.commit()
+        self._lifecycle.commit()
 
     def rollback(self) -> None:
-        if isinstance(self.material, QuadraturePointMaterial):
-            self.material.rollback()
+        self._lifecycle.rollback()
 
     def tighten_material(self) -> bool:
         """A more accurate microscale stress for the retries of a failed load step, where
-        the material has one to give (``TighteningMaterial``)."""
-        return isinstance(self.material, TighteningMaterial) and self.material.tighten()
+        the material has one to give (``MaterialLifecycle.tighten``)."""
+        return self._lifecycle.tighten()
 
     def relax_material(self) -> None:
-        if isinstance(self.material, TighteningMaterial):
-            self.material.relax()
+        self._lifecycle.relax()
+
+    @property
+    def supplied_at_points(self) -> bool:
+        """Whether the material's stress is supplied at the Gauss points (MaterialLifecycle)."""
+        return self._lifecycle.supplied_at_points
 
     def solve(self) -> tuple[bool, int, float]:
         """One Newton solve at the current load: (converged, iterations, final residual norm).
 
         A diverged or non-finite solve returns converged = False; the caller restores state.
-        A material that linearised some points (``LinearisingMaterial``) has its converged
+        A material that linearised some points (``MaterialLifecycle.linearised_last``) has its converged
         state checked again with every point solved: Newton goes on from there until the
         exact residual meets the tolerance (usually at once), so the answer is that of an
         exact solve to the Newton tolerance.
@@ -344,22 +301,21 @@ class HyperelasticProblem:
         self.accuracy_limited = False
         self._convergence.start()
         converged, iterations, norm = self._newton()
-        if converged and isinstance(self.material, LinearisingMaterial) and self.material.linearised_last():
-            self.material.set_exact(True)
+        lifecycle = self._lifecycle
+        if converged and lifecycle.linearised_last():
+            lifecycle.set_exact(True)
             try:
                 converged, more, norm = self._newton()
             finally:
-                self.material.set_exact(False)
+                lifecycle.set_exact(False)
             iterations += more
         if converged and self._inertia is not None:
-            supplied = isinstance(self.material, QuadraturePointMaterial)
-            if supplied:
-                self.material.stability_tangent(True)
+            supplied = lifecycle.supplied_at_points
+            lifecycle.stability_tangent(True)
             try:
                 self._assemble_jacobian(self._snes, self._x, self._A, self._A)  # at the converged state
             finally:
-                if supplied:
-                    self.material.stability_tangent(False)
+                lifecycle.stability_tangent(False)
             negative = self._inertia.negative_eigenvalues(self._A)
             if negative:
                 self.diagnosis = (f"Newton converged to a saddle of the energy (the tangent has {negative} "
@@ -380,18 +336,13 @@ class HyperelasticProblem:
         return converged, iterations, norm
 
     def _newton(self) -> tuple[bool, int, float]:
-        self._callback_error = None
         try:
-            self._snes.solve(None, self._x)
-        except PETSc.Error as err:
-            # a signal that reached a callback outside the guard: petsc4py chains its exception
-            if self._callback_error is None and err.__cause__ is None:
-                raise
-            self._callback_error = self._callback_error or err.__cause__
-        if self._callback_error is not None:
-            error, self._callback_error = self._callback_error, None
+            with signals.deferred():  # a signal is raised on every rank together (signals.py)
+                self._guard.solve(self._snes, self._x)
+            signals.raise_pending(self.domain.comm)
+        except BaseException:
             self._set_state(self._x)
-            raise error
+            raise
         reason = self._snes.getConvergedReason()
         norm = self._snes.getFunctionNorm()
         if reason == PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_NANORINF:
@@ -402,7 +353,7 @@ class HyperelasticProblem:
 
     def internal_force(self) -> PETSc.Vec:
         """Assembled internal nodal force ∫ P : ∇v dx at the current u (nN), no BCs applied."""
-        if isinstance(self.material, QuadraturePointMaterial) and not self.material.update():
+        if not self._lifecycle.update():
             raise RuntimeError("the quadrature-point material failed at the current state")
         b = fem_petsc.create_vector(self.V)
         with b.localForm() as b_local:

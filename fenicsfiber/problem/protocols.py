@@ -1,6 +1,7 @@
 """What a material must provide to HyperelasticProblem (stress kPa, lengths µm).
 
-Three kinds, told apart by the protocol they implement, never by probing:
+Three kinds, told apart by the protocol they implement, never by probing, each given one
+lifecycle (``MaterialLifecycle``) by ``fenicsfiber.materials.lifecycle.lifecycle_of``:
 
 - ``StrainEnergy``: a UFL energy split into a fully integrated part and a volumetric
   part, which ``volumetric_integration = "reduced"`` integrates at one point per cell.
@@ -79,12 +80,11 @@ class MicroscaleModel(Protocol):
     @property
     def points(self) -> int: ...
 
-    def evaluate(self, F: np.ndarray, tangent: bool = False,
-                 raise_on_failure: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, MicroscaleReport]:
-        """F (points, 3, 3) → (τ = Jσ, σ, dτ/dF (points, 3, 3, 3, 3) or None, report),
-        from the committed state only, with dτ_ij/dF_kl at [:, i, j, k, l].  Points that
-        failed get NaN stress and are listed in ``report.failures`` (raised instead
-        with ``raise_on_failure``)."""
+    def evaluate(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, MicroscaleReport]:
+        """F (points, 3, 3) → (τ = Jσ (points, 3, 3), dτ/dF (points, 3, 3, 3, 3), report),
+        from the committed state only (but see 4.), with dτ_ij/dF_kl at [:, i, j, k, l].
+        Points that failed get NaN stress and are listed in ``report.failures``.
+        (``fenicsfiber.materials.microscale``: a base class and a report to build on.)"""
 
     def commit(self) -> None: ...
 
@@ -117,6 +117,35 @@ class RestartableModel(MicroscaleModel, Protocol):
 
 
 @runtime_checkable
+class NetworkSolver(RestartableModel, Protocol):
+    """The fiber networks at the Gauss points as the coupling and the analysis use them:
+    ``NetworkModel`` (one process's points) and ``SharedNetworkModel`` (rank 0's, the
+    points solved on every rank) both.  ``evaluate`` is ``solve(F, tangent=True,
+    raise_on_failure=False)`` without σ."""
+
+    #: the solver's options (``networks.model.SolverOptions``); settable (tightening)
+    options: Any
+    #: the compiled network library and each point's network in it
+    library: Any
+    network_of_point: np.ndarray
+    #: each point's interior node positions (flat, nondimensional) and their offsets by point
+    x: np.ndarray
+    x_ptr: np.ndarray
+
+    def solve(self, F: np.ndarray, tangent: bool = False, raise_on_failure: bool = True,
+              linearise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, Any]:
+        """(τ, σ, dτ/dF or None, report); the points in ``linearise`` (within
+        ``barely_moved``) linearised from their committed solve instead of solved."""
+
+    def barely_moved(self, F: np.ndarray) -> np.ndarray:
+        """Points whose F is within the skip tolerance of their committed solve's."""
+
+    def balance(self) -> dict:
+        """The ranks' shares of the network work (max/mean of kernel seconds and points)
+        where the points are solved on several ranks; {} where on this rank alone."""
+
+
+@runtime_checkable
 class QuadraturePointMaterial(Protocol):
     """Stress at the Gauss points of the owned cells, for HyperelasticProblem."""
 
@@ -146,30 +175,45 @@ class QuadraturePointMaterial(Protocol):
 
 
 @runtime_checkable
-class LinearisingMaterial(Protocol):
-    """A quadrature-point material that may linearise some points' stress instead of
-    solving them (``NetworkStress`` with ``skip_tol``): the problem then re-checks every
-    converged state with ``set_exact(True)``, so an accepted state is always exact."""
+class MaterialLifecycle(Protocol):
+    """What HyperelasticProblem asks of every material, one lifecycle for all kinds
+    (``fenicsfiber.materials.lifecycle.lifecycle_of`` gives it: a UFL energy's is no-ops;
+    a ``QuadraturePointMaterial`` is one itself)."""
 
-    def linearised_last(self) -> bool: ...
+    #: the continuum energy the problem integrates with the volumetric rule, or None
+    energy: StrainEnergy | None
+    #: the stress (or part of it) is supplied at the Gauss points from F = I + ∇u: its
+    #: round-off is absolute, and a solve that stalls on it or converges to a saddle of
+    #: its tangent is limited by the microscale's accuracy
+    supplied_at_points: bool
+
+    def supplied_forms(self, u, v, du, F, dx_full, volumetric_integration: str) -> tuple[Any, Any]:
+        """(residual, Jacobian) UFL forms of the stress that is not ``energy``'s; (None,
+        None) where there is none, a Jacobian of None where it is the residual's derivative."""
+
+    def update(self) -> bool:
+        """Make the stress that of the current u; False, on every rank, where it failed."""
+
+    def commit(self) -> None: ...
+
+    def rollback(self) -> None: ...
+
+    def tighten(self) -> bool:
+        """A more accurate stress for the retries of a failed load step (once); False, on
+        every rank, where there is nothing to tighten (``NetworkStress``: the growth
+        networks' ``stress_rtol``)."""
+
+    def relax(self) -> None:
+        """Back to the scene's accuracy, once the step converged."""
+
+    def linearised_last(self) -> bool:
+        """Whether the last update linearised some point instead of solving it (the
+        problem then re-checks the converged state with ``set_exact(True)``)."""
 
     def set_exact(self, exact: bool) -> None: ...
 
-
-@runtime_checkable
-class TighteningMaterial(Protocol):
-    """A quadrature-point material whose microscale tolerance a failed load step may
-    tighten for its retries (``NetworkStress``: the growth networks' ``stress_rtol``):
-    a macro Newton that stalled on the supplied stress's noise, or whose converged state
-    was a saddle of the supplied tangent (``HyperelasticProblem.accuracy_limited``), tries
-    the same increment once more with a more accurate stress before it is cut back."""
-
-    def tighten(self) -> bool:
-        """Tighten the tolerance (once); False, on every rank, where there is nothing to
-        tighten or it is tightened already."""
-
-    def relax(self) -> None:
-        """Back to the scene's tolerance (once the step converged)."""
+    def stability_tangent(self, on: bool) -> None:
+        """Let the Jacobian read the tangent that decides stability (on) or Newton's (off)."""
 
 
 @runtime_checkable
@@ -211,7 +255,7 @@ class LoadSteppedProblem(Protocol):
 
     def tighten_material(self) -> bool:
         """Make the material's stress more accurate for the retries of a failed step
-        (``TighteningMaterial``); False where it cannot."""
+        (``MaterialLifecycle.tighten``); False where it cannot."""
 
     def relax_material(self) -> None:
         """Undo ``tighten_material`` (after the step converged)."""

@@ -40,6 +40,9 @@ COLUMNS = (
 )
 
 
+#: Metrics each row carries besides the table's columns (in the JSON and CSV).
+ROW_EXTRAS = ("fa_principal_stress_gauss_mean_Pa", "fa_principal_stress_gauss_sd_Pa", "newton_iterations", "cells")
+
 #: Thicknesses (µm) between which the paper quotes the rise of the FA displacement.
 RISE_SPAN = (50.0, 200.0)
 
@@ -122,6 +125,7 @@ def summarise(plan_runs) -> dict:
             # the microscale model's time per rank, slowest / mean: networks' or a plug-in's
             row["kernel_imbalance"] = run.get("network_kernel_imbalance", run.get("microscale_kernel_imbalance"))
             row["top_displacement_max_um"] = run["top_displacement_max_um"]
+            row.update({k: run.get(k) for k in ROW_EXTRAS})
             rows.append(row)
         entry = {"model": scene.model, "runs": rows}
         if len(hs) >= 2:

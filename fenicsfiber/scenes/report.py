@@ -22,6 +22,7 @@ from fenicsfiber.analysis import paper
 from fenicsfiber.errors import SceneError
 from fenicsfiber.io import report_figures as figures
 from fenicsfiber.io.run_folder import RunFolder, folder_name
+from fenicsfiber.parallel import on_rank0
 from fenicsfiber.provenance import code_version
 from fenicsfiber.scenes.comparison import comparison_plan, comparison_table, saved_runs, stiffness_curves, summarise
 from fenicsfiber.scenes.schema import FocalAdhesionLoading
@@ -42,27 +43,22 @@ def write_report(scenes, thicknesses=None, movies: bool = False, choices=(), com
         raise SceneError("a report needs at least one traction scene (the comparison)")
     plan = comparison_plan(traction, thicknesses)
     runs = [(scene, hs, saved_runs(scene, hs, comm)) for scene, hs in plan]  # every run checked first
-    curves = comm.bcast(_shear_curves(shear) if comm.rank == 0 else None, root=0)
-    if isinstance(curves, SceneError):
-        raise curves
-    studies = comm.bcast(_choice_studies(choices) if comm.rank == 0 else None, root=0)
-    if isinstance(studies, SceneError):
-        raise studies
+    curves = on_rank0(comm, _shear_curves, shear)
+    studies = on_rank0(comm, _choice_studies, choices)
     page = traction[0].output_dir / "report" / "index.html"
     with RunFolder(page.parent, comm) as out:
-        if comm.rank == 0:
-            _Page(out, runs, curves, movies, studies).write()
+        on_rank0(comm, lambda: _Page(out, runs, curves, movies, studies).write())
     return page
 
 
-def _choice_studies(paths) -> list[dict] | SceneError:
+def _choice_studies(paths) -> list[dict]:
     studies = []
     for path in paths:
         try:
             study = json.loads(Path(path).read_text())
             study["rows"], study["model"]  # noqa: B018  (the fields the section reads)
         except (OSError, ValueError, KeyError, TypeError) as err:
-            return SceneError(f"--choices {path}: not a modelling_choices.py result ({err})")
+            raise SceneError(f"--choices {path}: not a modelling_choices.py result ({err})") from None
         studies.append(study)
     return studies
 
@@ -79,15 +75,15 @@ def _arrays(path: Path) -> dict:
                          "(`fenicsfiber compare --rerun`)") from None
 
 
-def _shear_curves(scenes) -> dict | SceneError:
-    """label → (γ, τ Pa) of each shear scene's saved run (or the error naming a missing one)."""
+def _shear_curves(scenes) -> dict:
+    """label → (γ, τ Pa) of each shear scene's saved run; SceneError naming a missing one."""
     curves = {}
     for scene in scenes:
         path = scene.output_dir / folder_name(scene.name) / "shear_curve.json"
         saved = read_saved(path) or {}
         if saved.get("scene_fingerprint") != scene.fingerprint:
-            return SceneError(f"scene {scene.name!r}: no shear run with this physics and code "
-                              f"(run `fenicsfiber run` on it first)")
+            raise SceneError(f"scene {scene.name!r}: no shear run with this physics and code "
+                             f"(run `fenicsfiber run` on it first)")
         curves[f"{scene.name} ({scene.model})"] = (saved["shear_strain"], saved["shear_stress_Pa"])
     return curves
 

@@ -24,38 +24,15 @@ from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.checkpoint import Checkpoint
 from fenicsfiber.io.run_folder import FolderLock, RunFolder, folder_name
 from fenicsfiber.io.tables import write_csv, write_json
+from fenicsfiber.parallel import on_rank0
 from fenicsfiber.problem.hyperelastic import HyperelasticProblem
 from fenicsfiber.problem.load_stepping import LoadPath, solve_load_path
 from fenicsfiber.problem.protocols import QuadraturePointMaterial, RestartableMaterial
 from fenicsfiber.provenance import run_record
+from fenicsfiber.scenes.traction_stages import (CheckpointEvery, FieldOutput, Microstructure, Progress, TrackedSteps,
+                                                history_metrics, measure, write_traction_files)
 
 _log = logging.getLogger(__name__)
-
-
-class Progress:
-    """A tqdm bar over the load factor on rank 0 with a one-line summary per step."""
-
-    def __init__(self, comm, steps: int, label: str, enabled: bool, start: float = 0.0):
-        self.steps, self.done, self.bar = steps, start * steps, None
-        if enabled and comm.rank == 0:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=steps, initial=self.done, desc=label, unit="step", file=sys.stderr,
-                            bar_format="{l_bar}{bar}| {n:.1f}/{total} [{elapsed}<{remaining}]")
-
-    def step(self, result) -> None:
-        if self.bar is None:
-            return
-        self.bar.update(result.load_factor * self.steps - self.done)
-        self.done = result.load_factor * self.steps
-        self.bar.write(
-            f"  load {result.load_factor:7.4f}  newton {result.iterations:2d}  "
-            f"|R| {result.residual:.2e}" + (f"  after {result.cutbacks} cut-back(s)" if result.cutbacks else "")
-        )
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def build_material(scene, domain, service=None):
@@ -84,11 +61,6 @@ def _restartable(material, checkpoint_every: int, comm) -> bool:
                          "restore_fields)", type(material).__name__)
         return False
     return True
-
-
-def _rank0(comm, action, *args):
-    if comm.rank == 0:
-        action(*args)
 
 
 def run_traction(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool = False) -> dict:
@@ -151,7 +123,7 @@ def _say(comm, message: str) -> None:
 
 
 def _traction(scene, comm, progress, out, checkpoint, resume, service=None) -> dict:
-    from fenicsfiber.analysis.traction import top_surface_profile, traction_metrics
+    """Build, solve with the step observers, measure, write (rank 0): the stages of a run."""
     from fenicsfiber.mesh import build_gel_mesh
     from fenicsfiber.problem.loads import gel_traction
 
@@ -163,124 +135,75 @@ def _traction(scene, comm, progress, out, checkpoint, resume, service=None) -> d
     problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh, service), dirichlet, point_loads,
                                   scene.solver)
     restartable = _restartable(problem.material, outputs.checkpoint_every, comm)
-    every = outputs.checkpoint_every if restartable else 0
     path = checkpoint.load(problem) if resume and restartable else LoadPath()
     resumed_from = path.load
     if resume and restartable:
         _say(comm, f"{out.name[:-len('.partial')]}: resuming at load factor {path.load:.6g} "
                    f"({len(path.history)} load steps done)")
-    sampler = writer = None
+    sampler = fields = tracked = microstructure = None
     if outputs.stress:
         from fenicsfiber.analysis.stress import StressSampler
 
         sampler = StressSampler(problem)
-    if outputs.xdmf:  # from the resumed step on, after a resume
-        from fenicsfiber.io.xdmf import FieldWriter
-
-        writer = FieldWriter(out / "fields.xdmf", problem, with_stress=sampler is not None)
-
-    bar = Progress(comm, loading.steps, f"h={g.thickness:g} µm", progress, start=path.load)
-    tracked = None
-    if scene.fibers is not None and outputs.metrics:  # the report's network views (Figs 8–9)
+    if scene.fibers is not None:
+        microstructure = Microstructure(gel, problem.material)
+    observers = [Progress(comm, loading.steps, f"h={g.thickness:g} µm", progress, start=path.load)]
+    if microstructure is not None and outputs.metrics:  # the report's network views (Figs 8–9)
         from fenicsfiber.analysis.maps import TrackedNetworks
 
         tracked = TrackedNetworks(gel, problem.material)
+        observers.append(TrackedSteps(tracked))
+    if outputs.xdmf:  # from the resumed step on, after a resume
+        fields = FieldOutput(out / "fields.xdmf", problem, sampler, microstructure)
+        observers.append(fields)
+    if restartable and outputs.checkpoint_every:
+        observers.append(CheckpointEvery(checkpoint, problem, path, loading.steps, outputs.checkpoint_every))
 
     def on_step(result):
-        bar.step(result)
-        if tracked is not None:
-            tracked.record(result.load_factor)
-        if writer is not None:
-            cell_stress = sampler.cell_average(sampler.gauss()) if sampler is not None else None
-            writer.write(result.load_factor, cell_stress)
-            if scene.fibers is not None and result.load_factor >= 1.0 - 1e-12:
-                _, (alpha, delta, direction) = microstructure()
-                writer.write_cell_fields(1.0, {"alpha": alpha, "delta_alpha": delta,
-                                               "alignment_direction": direction})
-        if every and len(path.history) % every == 0 and result.load_factor < 1.0 - 1e-12:
-            checkpoint.save(problem, path, loading.steps)
-
-    cache = {}
-
-    def microstructure():
-        if "value" not in cache:
-            from fenicsfiber.analysis.microstructure import microstructure_metrics
-
-            material = problem.material
-            cache["value"] = microstructure_metrics(gel, material, material.deformation_gradient())
-        return cache["value"]
+        for observer in observers:
+            observer.step(result)
 
     # Collective clean-up (closing the XDMF file, destroying PETSc objects) only where every
     # rank is known to be here: after the solve, or after a non-convergence (which every rank
-    # sees at once); after any other error (Ctrl-C reaches the ranks at different points)
-    # it would wait for ever for a rank that is elsewhere.
+    # sees at once); after any other error it would wait for ever for a rank that is elsewhere.
     try:
         history = solve_load_path(problem, loading.steps, loading.max_cutbacks, on_step, path=path)
     except ConvergenceError as err:
-        if writer is not None:
-            writer.close()  # the fields up to the last converged step
+        if fields is not None:
+            fields.close()  # the fields up to the last converged step
         force = loading.total_force
         err = ConvergenceError(f"{err} (cell force reached: {err.last_converged_load * force:.4g} of {force:.4g} nN)",
                                err.last_converged_load)
-        _rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
-                                                       "last_converged_load": err.last_converged_load,
-                                                       "scene_fingerprint": scene.fingerprint,
-                                                       **run_record(scene.physics(), ranks)})
+        on_rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
+                                                         "last_converged_load": err.last_converged_load,
+                                                         "scene_fingerprint": scene.fingerprint,
+                                                         **run_record(scene.physics(), ranks)})
         raise err from None
     finally:
-        bar.close()
-    if writer is not None:
-        writer.close()
-    solve_time = time.perf_counter() - start
-
+        observers[0].close()
+    if fields is not None:
+        fields.close()
     metrics = {"scene": scene.name, "model": scene.model, "scene_fingerprint": scene.fingerprint, "converged": True,
-               "load_steps": len(history), "newton_iterations": int(sum(r.iterations for r in history)),
-               # steps accepted on the Newton step size, the residual stagnated above its tolerance
-               "newton_noise_limited_steps": int(sum(r.noise_limited for r in history)),
-               # steps that converged only once the microscale tolerance was tightened
-               "load_steps_tightened": int(sum(r.tightened for r in history)),
-               # and why each first try failed ("" if none)
-               "load_steps_tightened_because": "; ".join(f"load factor {r.load_factor:.6g}: {r.tightened_because}"
-                                                         for r in history if r.tightened),
-               "cells": gel.mesh.topology.index_map(3).size_global, "ranks": ranks,
-               "wall_time_s": solve_time, "resumed_from_load_factor": resumed_from}
-    maps = networks = None
-    if outputs.metrics:
-        from fenicsfiber.analysis.maps import cell_maps
-
-        gauss = sampler.gauss() if sampler is not None else None
-        nodal = sampler.nodal(gauss) if sampler is not None else None
-        metrics.update(traction_metrics(gel, problem.u, nodal, gauss, loading.total_force))
-        micro = (None, None)
-        if scene.fibers is not None:
-            metrics.update(microstructure()[0])
-            micro = microstructure()[1][:2]
-            networks = tracked.gathered()
-        if isinstance(problem.material, QuadraturePointMaterial):  # networks or a plug-in
-            metrics.update(problem.material.solver_summary())
-        maps = cell_maps(gel, problem.u, None if gauss is None else sampler.cell_average(gauss), *micro)
-    profile = top_surface_profile(gel, problem.u) if (outputs.metrics or outputs.pictures) else None
-    metrics["top_surface_profile"] = None if profile is None else profile.tolist()
+               **history_metrics(history), "cells": gel.mesh.topology.index_map(3).size_global, "ranks": ranks,
+               "wall_time_s": time.perf_counter() - start, "resumed_from_load_factor": resumed_from}
+    results = measure(scene, gel, problem, sampler, microstructure, tracked)
+    metrics.update(results.metrics)
     if outputs.pictures:
-        from fenicsfiber.io.pictures import displacement_picture, profile_picture
-
-        displacement_picture(problem.u, out / "displacement.png", f"{scene.name}: displacement magnitude (µm), h = {g.thickness:g} µm")
-        if comm.rank == 0:
-            profile_picture({scene.model: (profile[:, 0], profile[:, 1])}, (g.fa_start, g.fa_end),
-                            out / "top_surface_displacement.png", f"top surface, h = {g.thickness:g} µm")
-    record = run_record(scene.physics(), ranks)
-    if comm.rank == 0:
-        if outputs.metrics:
-            write_json(out / "metrics.json", {**metrics, **record})
-            write_csv(out / "metrics.csv", [{k: v for k, v in metrics.items() if k != "top_surface_profile"}])
-            write_csv(out / "top_surface_profile.csv",
-                      [{"x_um": x, "u_magnitude_um": u} for x, u in profile])
-            np.savez_compressed(out / "maps.npz", **maps)
-            if networks is not None:
-                np.savez_compressed(out / "networks.npz", **networks)
-        write_json(out / "status.json", {"converged": True, "scene_fingerprint": scene.fingerprint, **record})
+        _traction_pictures(scene, problem, results.profile, out, comm)
+    on_rank0(comm, write_traction_files, out, outputs, metrics, run_record(scene.physics(), ranks), results)
     problem.destroy()
     return metrics
+
+
+def _traction_pictures(scene, problem, profile, out, comm) -> None:
+    from fenicsfiber.io.pictures import displacement_picture, profile_picture
+
+    g = scene.geometry
+    displacement_picture(problem.u, out / "displacement.png",
+                         f"{scene.name}: displacement magnitude (µm), h = {g.thickness:g} µm")
+    if comm.rank == 0:
+        profile_picture({scene.model: (profile[:, 0], profile[:, 1])}, (g.fa_start, g.fa_end),
+                        out / "top_surface_displacement.png", f"top surface, h = {g.thickness:g} µm")
 
 
 def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, resume: bool = False,
@@ -337,7 +260,6 @@ def run_shear(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
 def _shear(scene, comm, progress, out) -> dict:
     from dolfinx import fem, mesh as dmesh
 
-    from fenicsfiber.analysis.paper import SHEAR_TARGET
     from fenicsfiber.problem.loads import simple_shear
 
     a, n = scene.geometry.size, scene.geometry.cells
@@ -363,23 +285,27 @@ def _shear(scene, comm, progress, out) -> dict:
     problem.destroy()  # collective: not after an error that may have reached one rank only
     gamma, tau = np.array(curve).T
     result = {"scene": scene.name, "shear_strain": gamma.tolist(), "shear_stress_Pa": tau.tolist()}
-    if comm.rank == 0 and out is not None:
-        if scene.outputs.metrics:
-            write_csv(out / "shear_curve.csv", [{"shear_strain": g_, "shear_stress_Pa": t_}
-                                                for g_, t_ in zip(gamma, tau)])
-            write_json(out / "shear_curve.json", {**result, "scene_fingerprint": scene.fingerprint,
-                                                  **run_record(scene.physics(), comm.size)})
-        if scene.outputs.pictures:
-            from fenicsfiber.io.pictures import curve_picture
-
-            target = np.array(SHEAR_TARGET).T
-            if scene.microscale is not None:
-                label = f"microscale ({scene.microscale.model})"
-            else:
-                label = scene.model if scene.fibers is not None else f"{scene.model} ({type(scene.material).__name__})"
-            curve_picture({label: (gamma, tau)}, out / "shear_curve.png",
-                          "shear strain γ", "shear stress τ (Pa)", "simple shear", {"fibrin target": target})
+    if out is not None:
+        on_rank0(comm, _write_shear, out, scene, result, run_record(scene.physics(), comm.size))
     return result
+
+
+def _write_shear(out, scene, result, record) -> None:
+    """Rank 0: the shear curve (CSV, JSON with its provenance) and its picture."""
+    gamma, tau = result["shear_strain"], result["shear_stress_Pa"]
+    if scene.outputs.metrics:
+        write_csv(out / "shear_curve.csv", [{"shear_strain": g_, "shear_stress_Pa": t_} for g_, t_ in zip(gamma, tau)])
+        write_json(out / "shear_curve.json", {**result, "scene_fingerprint": scene.fingerprint, **record})
+    if scene.outputs.pictures:
+        from fenicsfiber.analysis.paper import SHEAR_TARGET
+        from fenicsfiber.io.pictures import curve_picture
+
+        if scene.microscale is not None:
+            label = f"microscale ({scene.microscale.model})"
+        else:
+            label = scene.model if scene.fibers is not None else f"{scene.model} ({type(scene.material).__name__})"
+        curve_picture({label: (gamma, tau)}, out / "shear_curve.png", "shear strain γ", "shear stress τ (Pa)",
+                      "simple shear", {"fibrin target": np.array(SHEAR_TARGET).T})
 
 
 def run_scene(scene, comm=MPI.COMM_WORLD, progress: bool = True, resume: bool = False) -> dict:

@@ -77,7 +77,9 @@ def ramp(model, count: int, steps: int):
         F = np.tile(np.eye(3), (count, 1, 1))
         F[:, 0, 1] = 0.03 * step
         F[:, 2, 2] = 1.0 - 0.01 * step
-        tau, _, _, report = model.solve(F, tangent=True, raise_on_failure=False)
+        # the networks' full call: solve (evaluate in a base from before it was renamed)
+        call = model.solve if hasattr(type(model), "solve") else model.evaluate
+        tau, _, _, report = call(F, tangent=True, raise_on_failure=False)
         iterations += int(np.sum(report.iterations))
         model.commit()
     return time.perf_counter() - start, iterations, tau

@@ -51,7 +51,7 @@ def record(args) -> int:
 
     calls, made = [], {}
     cls = network_model.NetworkModel
-    original = {name: getattr(cls, name) for name in ("__init__", "evaluate", "rebase", "commit", "rollback")}
+    original = {name: getattr(cls, name) for name in ("__init__", "solve", "rebase", "commit", "rollback")}
 
     def init(self, library, fibers, network_of_point, options=None):
         original["__init__"](self, library, fibers, network_of_point, options)
@@ -59,8 +59,8 @@ def record(args) -> int:
                     options=self.options)
         calls.clear()  # the scene builds one model per rank; a rebuilt one starts the log again
 
-    def evaluate(self, F, tangent=False, raise_on_failure=True, linearise=None):
-        out = original["evaluate"](self, F, tangent, raise_on_failure, linearise)
+    def solve(self, F, tangent=False, raise_on_failure=True, linearise=None):  # each evaluation, logged
+        out = original["solve"](self, F, tangent, raise_on_failure, linearise)
         calls.append({"call": "evaluate", "F": np.array(F, copy=True), "tangent": bool(tangent),
                       "linearise": None if linearise is None else np.array(linearise, np.bool_),
                       "options": dataclasses.asdict(self.options), "tau": out[0].copy(),
@@ -73,7 +73,7 @@ def record(args) -> int:
             return original[name](self)
         return call
 
-    cls.__init__, cls.evaluate = init, evaluate
+    cls.__init__, cls.solve = init, solve
     for name in ("rebase", "commit", "rollback"):
         setattr(cls, name, logged(name))
     status = fenicsfiber_main(["run", args.scene, "--quiet", *sum((["--set", s] for s in args.set), [])])

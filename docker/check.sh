@@ -60,8 +60,9 @@ tail -3 "$OUT/test-inside.txt"
 # 5. the same demo outside, on the same commit, compared line by line (the table only)
 step "make demo outside"
 (cd "$WORK/src" && make demo) >"$OUT/demo-outside.txt" 2>&1
-# the table's rows without their last column (wall time) and the u_inf/h_crit line
-table() { grep -E '^ *[0-9]|u_inf' "$1" | awk '/u_inf/ {print; next} {NF--; print}'; }
+# the comparison table's rows (a scene name, then a number) with the wall-time column (the
+# second last of the 19) blanked, and the u_inf/h_crit fit's row
+table() { awk '$2 ~ /^[0-9][0-9.e+-]*$/ { if (NF >= 19) $(NF-1) = "-"; print }' "$1"; }
 if diff <(table "$OUT/demo-outside.txt") <(table "$OUT/demo-inside.txt") >"$OUT/demo.diff"; then
   step "demo table inside = outside ($(table "$OUT/demo-inside.txt" | wc -l) lines)"
   table "$OUT/demo-inside.txt"

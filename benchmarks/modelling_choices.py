@@ -14,7 +14,7 @@ from it by the choice alone. Choices:
 - the traction library's seed (+1, +2; no refit: the statistical spread) and size (100 networks);
 - the RVE's physical size: fiber radius ×2 (side a ×2 at the same volume fraction).
 Also an estimate of the neglected boundary-correction term of volume averaging: relative to
-div σ it is of the order of the displacement gradient ‖∇u‖ at the point (MODEL.md §3), read
+div σ it is of the order of the displacement gradient ‖∇u‖ at the point (docs/model.md §3), read
 off the baseline's saved maps (mean over the FA cells, maximum over the gel).
 
 Writes benchmarks/modelling_choices_<model>.json (the report's --choices input) and prints the table.

@@ -2,8 +2,8 @@
 
 Every fiber of an isotropic network stretches with the macro F (no interior crosslink
 relaxes): a fiber of direction n has stretch λ = |F n| and carries the package's
-exponential force F_f(λ) (``fenicsfiber.networks.fiber_law``, MODEL.md §3).  The
-network's volume-averaged stress (MODEL.md §3, with every fiber's end moving affinely and
+exponential force F_f(λ) (``fenicsfiber.networks.fiber_law``, docs/model.md §3).  The
+network's volume-averaged stress (docs/model.md §3, with every fiber's end moving affinely and
 the RVE side a = sqrt(L̂ A_f / φ)) is then
 
     τ = J σ = (φ / A_f) ⟨λ F_f(λ) m ⊗ m⟩,   m = F n / λ,

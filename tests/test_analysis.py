@@ -36,7 +36,7 @@ def test_paper_displacement_rise_is_the_texts():
 
 
 def test_paper_continuum_table_fits_as_model_md_says():
-    # MODEL.md §5: Table 2's continuum means fit h_crit ≈ 2.6 µm, not the paper's 1.66.
+    # docs/model.md §5: Table 2's continuum means fit h_crit ≈ 2.6 µm, not the paper's 1.66.
     hs = [10, 30, 50, 200]
     fit = fit_saturation(hs, [paper.table2("continuum", h)[0] for h in hs])
     assert fit["h_crit_um"] == pytest.approx(2.6, abs=0.3)

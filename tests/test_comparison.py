@@ -75,7 +75,7 @@ def test_comparison_rejects_bad_input(shared_tmp):
 
 
 def test_paper_stiffness_ratio_is_the_displacement_ratio():
-    # growth −26 %, −7 %, −7 % between successive thicknesses (MODEL.md §4)
+    # growth −26 %, −7 %, −7 % between successive thicknesses (docs/model.md §4)
     ratios = [paper.stiffness_ratio("growth", h) for h in (10, 30, 50, 200)]
     assert ratios[0] == 1.0
     assert [round(1 - b / a, 2) for a, b in zip(ratios, ratios[1:])] == [0.26, 0.07, 0.07]

@@ -62,7 +62,7 @@ def test_fiber_sections_need_a_fiber_model():
 
 
 def test_delaunay_shear_fit_within_ten_percent(shared_tmp, network_cache):
-    """MODEL.md §5 target from γ = 0.1 to 0.5 (2 network draws for speed; the CLI default is 3)."""
+    """docs/model.md §5 target from γ = 0.1 to 0.5 (2 network draws for speed; the CLI default is 3)."""
     scene = load_scene(SHEAR, {"output.directory": str(shared_tmp), "output.pictures": False})
     result = fit_fiber_stiffness(scene, draws=2)
     assert result["max_relative_error"] <= 0.10

@@ -1,4 +1,4 @@
-"""Network generators against the paper's statistics table (MODEL.md §3)."""
+"""Network generators against the paper's statistics table (docs/model.md §3)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Fiber-model microstructure outputs (MODEL.md §4): α, Δα, alignment direction per
+"""Fiber-model microstructure outputs (docs/model.md §4): α, Δα, alignment direction per
 cell, Δα over the top elements, the depth of Δα > 0.1, FA fiber-force statistics.
 
 Per Gauss point the network's deformed x–y orientation tensor gives α = 1 − λmin/λmax

@@ -1,4 +1,4 @@
-"""The paper's published numbers (MODEL.md §5): for comparison only, never fitted to."""
+"""The paper's published numbers (docs/model.md §5): for comparison only, never fitted to."""
 
 #: Shear-fit target (γ, τ in Pa) of 2 mg/mL fibrin, shared by all three models.
 SHEAR_TARGET = ((0.1, 26.5), (0.2, 56.1), (0.3, 92.8), (0.4, 142.4), (0.5, 213.4))
@@ -51,7 +51,7 @@ def displacement_rise(model: str, thin: float = 50.0, thick: float = 200.0):
 
 
 def stiffness_ratio(model: str, thickness: float):
-    """The paper's K_eff(h)/K_eff(10) = ū(10)/ū(h) from Table 2 (MODEL.md §4), or None."""
+    """The paper's K_eff(h)/K_eff(10) = ū(10)/ū(h) from Table 2 (docs/model.md §4), or None."""
     here, ref = table2(model, thickness), table2(model, 10.0)
     return None if here is None or ref is None else ref[0] / here[0]
 

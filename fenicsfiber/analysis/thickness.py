@@ -1,4 +1,4 @@
-"""Thickness-sweep measures (MODEL.md §4): u_max(h) = u_inf h / (h + h_crit), K_eff ratios."""
+"""Thickness-sweep measures (docs/model.md §4): u_max(h) = u_inf h / (h + h_crit), K_eff ratios."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Focal-adhesion metrics of a gel traction run (MODEL.md §4; µm, nN, kPa; stresses reported in Pa).
+"""Focal-adhesion metrics of a gel traction run (docs/model.md §4; µm, nN, kPa; stresses reported in Pa).
 
 Everything here is computed from data gathered to rank 0 (the gel meshes are
 small), so results do not depend on the partition; rank 0 broadcasts them.

@@ -12,7 +12,7 @@ any rank count (``RestartableMaterial``).
 
 Macro balance solved: div σ = 0 with σ the volume-averaged network stress plus the
 matrix term; the boundary correction term of volume averaging is neglected, as is
-usual with affine RVE boundaries (MODEL.md §3).
+usual with affine RVE boundaries (docs/model.md §3).
 """
 
 from __future__ import annotations

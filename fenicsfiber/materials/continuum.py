@@ -103,7 +103,7 @@ class Kinematics:
 
 @dataclasses.dataclass(frozen=True)
 class Yeoh:
-    """Abaqus third-order reduced polynomial (Yeoh), MODEL.md §2.
+    """Abaqus third-order reduced polynomial (Yeoh), docs/model.md §2.
 
     W = Σ_i C_i0 (Ī1 − 3)^i + (J − 1)² / D1, with D1 = 2 / K0 from ν and μ0 = 2 C10.
     Defaults are the paper's Table 1 (130, 120, 125 Pa; ν = 0.49), in kPa.
@@ -148,7 +148,7 @@ class Yeoh:
 
 @dataclasses.dataclass(frozen=True)
 class NeoHookean:
-    """Compressible neo-Hookean, the fiber model's matrix term (MODEL.md §3).
+    """Compressible neo-Hookean, the fiber model's matrix term (docs/model.md §3).
 
     W = G/2 (I1 − 3 − 2 ln J) + λ/2 (ln J)², λ = 2Gν/(1 − 2ν), whose Cauchy stress is
     σ = (G/J)(B − I) + (2Gν/(J(1 − 2ν))) ln J I.  Default G = 10 Pa, ν = 0.49 (kPa).

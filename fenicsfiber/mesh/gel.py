@@ -37,7 +37,7 @@ FACET_TAGS = {"left": 1, "right": 2, "bottom": 3, "top": 4, "front": 5, "back": 
 
 @dataclasses.dataclass(frozen=True)
 class GelGeometry:
-    """Gel block and refinement, all in µm (paper defaults, MODEL.md §1), and the layout
+    """Gel block and refinement, all in µm (paper defaults, docs/model.md §1), and the layout
     of the mesh's section ("tensor" or "local", module docstring)."""
 
     length: float = 75.0

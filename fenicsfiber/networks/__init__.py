@@ -1,4 +1,4 @@
-"""Discrete fiber networks (MODEL.md §3): pure numpy/numba, no DOLFINx import.
+"""Discrete fiber networks (docs/model.md §3): pure numpy/numba, no DOLFINx import.
 
 Networks live in the nondimensional cube [−0.5, 0.5]³; stresses are scaled to kPa
 with the fiber volume fraction and fiber cross-section (``FiberParameters``).

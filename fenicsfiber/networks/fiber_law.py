@@ -1,4 +1,4 @@
-"""Exponential fiber law (Billiar & Sacks), MODEL.md §3.  Forces in nN.
+"""Exponential fiber law (Billiar & Sacks), docs/model.md §3.  Forces in nN.
 
 F_f = (Ef Af / B)(exp(B E) − 1), E = (λ² − 1)/2, λ = l/L; the same law in
 compression.  dF_f/dλ = Ef Af λ exp(B E).

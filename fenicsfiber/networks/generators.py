@@ -1,4 +1,4 @@
-"""Seeded network generators in the cube [−0.5, 0.5]³ (MODEL.md §3).
+"""Seeded network generators in the cube [−0.5, 0.5]³ (docs/model.md §3).
 
 - Delaunay: random points in a box larger than the cube, Delaunay tetrahedralisation
   (scipy); the edges of the seeds inside the cube are the fibers, their outside seeds

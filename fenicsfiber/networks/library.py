@@ -23,7 +23,7 @@ from fenicsfiber.validation import require_int
 GENERATORS = {"growth": (growth_network, GROWTH_DEFAULTS, check_growth_parameters),
               "delaunay": (delaunay_network, DELAUNAY_DEFAULTS, check_delaunay_parameters)}
 
-#: MODEL.md §3 table: (mean, SD) per property.
+#: docs/model.md §3 table: (mean, SD) per property.
 PAPER_STATISTICS = {
     "growth": {"fibers": (338, 30), "fiber_length": (0.28, 0.23), "total_length": (94.79, 7.21),
                "connectivity": (3.0, 0.0), "eigenvalues": ((0.29, 0.33, 0.38), (0.02, 0.01, 0.02))},

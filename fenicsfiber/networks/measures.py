@@ -1,4 +1,4 @@
-"""Network measures: orientation tensors, alignment α, fiber forces (MODEL.md §3, §4)."""
+"""Network measures: orientation tensors, alignment α, fiber forces (docs/model.md §3, §4)."""
 
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ def _owned_blocks(V, marker):
 
 
 def gel_traction(gel_mesh, total_force: float):
-    """MODEL.md §1: symmetry at x = 0 (u_x = u_z = 0), u_z = 0 on front/back,
+    """docs/model.md §1: symmetry at x = 0 (u_x = u_z = 0), u_z = 0 on front/back,
     bottom and right fixed, top free; ``total_force`` nN split equally over the FA
     nodes, pointing in −x.  Returns (dirichlet, point_loads)."""
     domain, tags = gel_mesh.mesh, gel_mesh.facet_tags

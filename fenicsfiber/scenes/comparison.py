@@ -1,4 +1,4 @@
-"""The paper's comparison (MODEL.md §5): traction scenes (continuum, growth, Delaunay) over
+"""The paper's comparison (docs/model.md §5): traction scenes (continuum, growth, Delaunay) over
 thicknesses, in one table beside the paper's Tables 2 and 3, with K_eff, K_eff/K_eff(10)
 (a Fig. 6 analogue PNG), the propagation depths and Δα.
 

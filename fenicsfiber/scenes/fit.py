@@ -1,4 +1,4 @@
-"""Fit a material parameter to the shear target (MODEL.md §5), as the paper did.
+"""Fit a material parameter to the shear target (docs/model.md §5), as the paper did.
 
 Fiber models: the network stress is linear in Ef·Af (equilibrium positions do not
 depend on it), so two simple-shear runs (Ef·Af = 1 and 2 nN) separate the network part

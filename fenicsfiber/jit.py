@@ -36,8 +36,8 @@ from pathlib import Path
 _log = logging.getLogger(__name__)
 
 #: Seconds a compile may wait for another process's compile of the same module.  The
-#: slowest compile of the package measured on the 2-core machines: 9.6 s on an idle
-#: machine (a fiber model's Jacobian), 29 s beside two other compiles.
+#: slowest compile of the package measured on the 2-core machines: 4.35 s (the Yeoh
+#: Jacobian; a fiber model's Jacobian 3.3 s), on an otherwise idle machine.
 JIT_TIMEOUT_S = 120
 LOCK_NAME = "fenicsfiber-jit.lock"
 
@@ -78,17 +78,18 @@ def compile_lock(cache: Path | None = None):
             lock.seek(0)
             holder = lock.read().strip()
             now = time.time()
-            unfinished = _unfinished(cache)
+            unfinished = _unfinished(cache)  # one scan of the cache per compile
+            killed = set()
             if holder:  # its holder died while compiling (a live one would still hold the lock)
                 try:
                     started = float(json.loads(holder)["started"])
                 except (ValueError, KeyError, TypeError):
                     started = 0.0
-                _clear([p for p, t in unfinished.items() if t >= started - 1.0],
-                       f"a compile killed midway ({holder})")
-            _clear([p for p, t in _unfinished(cache).items() if now - t > JIT_TIMEOUT_S],
-                   f"unfinished for over {JIT_TIMEOUT_S} s")
-            before = set(_unfinished(cache))
+                killed = {p for p, t in unfinished.items() if t >= started - 1.0}
+                _clear(killed, f"a compile killed midway ({holder})")
+            stale = {p for p, t in unfinished.items() if now - t > JIT_TIMEOUT_S} - killed
+            _clear(stale, f"unfinished for over {JIT_TIMEOUT_S} s")
+            before = set(unfinished) - killed - stale
             lock.seek(0)
             lock.truncate()
             lock.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": now}))

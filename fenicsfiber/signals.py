@@ -48,14 +48,10 @@ def deferred():
 def raise_pending(comm) -> None:
     """Collective: raise the remembered signal on every rank if any rank got one (SIGTERM
     over SIGINT)."""
+    from mpi4py import MPI
+
     global _pending
-    received = comm.allreduce(_pending, op=_max())
+    received = comm.allreduce(_pending, op=MPI.MAX)
     if received:
         _pending = 0
         raise _exception(received)
-
-
-def _max():
-    from mpi4py import MPI
-
-    return MPI.MAX

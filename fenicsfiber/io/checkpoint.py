@@ -21,16 +21,16 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import zipfile
 import shutil
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from fenicsfiber.errors import SceneError
 from fenicsfiber.io.run_folder import RunFolder, finish_interrupted_swap
-from fenicsfiber.parallel import on_rank0
 from fenicsfiber.io.tables import write_json
+from fenicsfiber.parallel import on_rank0
 from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
 from fenicsfiber.problem.protocols import RestartableMaterial
 
@@ -103,11 +103,8 @@ def _load_keyed(files, keys: np.ndarray) -> dict:
 
 
 def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 class Checkpoint:

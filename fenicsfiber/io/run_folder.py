@@ -31,8 +31,8 @@ import time
 from pathlib import Path
 
 from fenicsfiber.errors import SceneError, Terminated
-from fenicsfiber.parallel import on_rank0
 from fenicsfiber.io.tables import write_json
+from fenicsfiber.parallel import on_rank0
 
 _log = logging.getLogger(__name__)
 

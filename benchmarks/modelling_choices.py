@@ -8,14 +8,17 @@ Each choice that changes the networks or the fit refits Ef·Af to the shear targ
 (``fenicsfiber.scenes.fit``, 3 library draws, the model's shear scene with the same
 changes), as the paper did; the baseline is refitted the same way, so every row differs
 from it by the choice alone. Choices:
-- fit: relative misfit over γ = 0.1–0.5 (baseline), absolute misfit, only γ ≤ 0.3, only γ ≤ 0.2;
+- fit: relative misfit over γ = 0.1–0.5 (baseline), absolute misfit, only γ ≤ 0.3, only γ ≤ 0.2,
+  only γ ≥ 0.4;
 - the matrix term's volumetric rule: full (baseline, the networks' 8 points) or reduced;
 - Delaunay only: seeds outside the cube as boundary nodes (baseline) or fibers clipped at the faces;
 - the traction library's seed (+1, +2; no refit: the statistical spread) and size (100 networks);
-- the RVE's physical size: fiber radius ×2 (side a ×2 at the same volume fraction).
-Also an estimate of the neglected boundary-correction term of volume averaging: relative to
-div σ it is of the order of the displacement gradient ‖∇u‖ at the point (docs/model.md §3), read
-off the baseline's saved maps (mean over the FA cells, maximum over the gel).
+- the RVE's physical size: fiber radius ×2 (side a ×2 at the same volume fraction);
+- the boundary term of volume averaging (the paper's equation (5), docs/model.md §3) on, and
+  on with the RVE side ×2 (with the term, the RVE size enters the balance).
+The baseline is the default: div σ = 0.  Also the displacement gradient ‖∇u‖ over the FA cells
+(mean) and the gel (max), read off the baseline's saved maps, and the measured size of the
+term, ‖Q‖/‖div σ‖ over the FA cells, from the run with it.
 
 Writes benchmarks/modelling_choices_<model>.json (the report's --choices input) and prints the table.
 """
@@ -48,11 +51,17 @@ def choices(model: str) -> list[tuple[str, dict, dict, dict | None]]:
             ("fit: absolute misfit", {}, {}, {"weighting": "absolute"}),
             ("fit: only γ <= 0.3", {}, {}, {"max_strain": 0.3}),
             ("fit: only γ <= 0.2", {}, {}, {"max_strain": 0.2}),
+            # the FA's strains (‖∇u‖ 0.6 there) are the curve's large ones
+            ("fit: only γ >= 0.4", {}, {}, {"min_strain": 0.4}),
             ("matrix term: reduced volumetric rule", {}, {"solver.volumetric_integration": "reduced"}, {}),
             ("traction library seed +1", {}, {"network.seed": 2017}, None),
             ("traction library seed +2", {}, {"network.seed": 2018}, None),
             ("traction library: 100 networks", {}, {"network.count": 100}, None),
-            ("RVE side x2 (fiber radius x2)", {"fibers.fiber_radius": 0.1}, {}, {})]
+            ("RVE side x2 (fiber radius x2)", {"fibers.fiber_radius": 0.1}, {}, {}),
+            # the paper's equation (5) in full (docs/model.md §3): the shear fit does not see
+            # the term (homogeneous shear), the traction does; with it the RVE size enters
+            ("boundary term of eq. (5) on", {}, {"network.boundary_term": True}, {}),
+            ("boundary term on, RVE side x2", {"fibers.fiber_radius": 0.1}, {"network.boundary_term": True}, {})]
     if model == "delaunay":
         rows.insert(5, ("Delaunay boundary: fibers clipped at the faces", {"network.generator": {"boundary": "clip"}},
                         {}, {}))
@@ -100,7 +109,9 @@ def main():
             continue
         rows.append({"choice": choice, "EfAf_nN": EfAf, "u_fa_um": m["fa_displacement_mean_um"],
                      "s1_fa_Pa": m["fa_principal_stress_nodal_mean_Pa"], "wall_s": time.perf_counter() - start,
-                     "folder": str(WORK / f"{name}_h10")})
+                     "folder": str(WORK / f"{name}_h10"),
+                     **{key: m[key] for key in ("boundary_term_ratio_fa_mean", "boundary_term_ratio_fa_max")
+                        if key in m}})
         if comm.rank == 0:
             print(f"  {choice}: Ef·Af {EfAf:.4g} nN, u_FA {rows[-1]['u_fa_um']:.4f} um", flush=True)
     if comm.rank != 0:
@@ -113,11 +124,17 @@ def main():
     X = maps["corners"]
     top = np.isclose(X[:, :, 1].max(axis=1), 10.0) & (X[:, :, 0].max(axis=1) > 9.0) & (X[:, :, 0].min(axis=1) < 15.0)
     estimate = {"grad_u_fa_mean": float(grad[top].mean()), "grad_u_max": float(grad.max())}
+    measured = [r for r in rows if "boundary_term_ratio_fa_mean" in r]
+    if measured:  # the term itself, from the first run with it
+        estimate.update(q_ratio_fa_mean=measured[0]["boundary_term_ratio_fa_mean"],
+                        q_ratio_fa_max=measured[0]["boundary_term_ratio_fa_max"])
     print(format_table(["choice", "Ef·Af nN", "u_FA um", "change", "s1_FA Pa", "wall s"],
                        [[r["choice"], r["EfAf_nN"], r.get("u_fa_um", "failed"), r["u_fa_change"], r.get("s1_fa_Pa"),
                          r["wall_s"]] for r in rows]))
-    print(f"boundary-correction term / div σ ~ ‖∇u‖: {estimate['grad_u_fa_mean']:.3f} over the FA cells "
-          f"(mean), {estimate['grad_u_max']:.3f} at most")
+    print(f"‖∇u‖: {estimate['grad_u_fa_mean']:.3f} over the FA cells (mean), {estimate['grad_u_max']:.3f} at most")
+    if "q_ratio_fa_mean" in estimate:
+        print(f"‖Q‖/‖div σ‖ over the FA cells with the term: {estimate['q_ratio_fa_mean']:.3g} (mean), "
+              f"{estimate['q_ratio_fa_max']:.3g} at most")
     out = REPO / "benchmarks" / f"modelling_choices_{args.model}.json"
     out.write_text(json.dumps({"model": args.model, "thickness_um": 10.0, "mesh": mesh, "ranks": comm.size,
                                "rows": rows, "boundary_correction_estimate": estimate}, indent=1) + "\n")

@@ -92,7 +92,7 @@ def _columns_solve(n, colptr, rowidx, Lv, signs, R, Z):
 def _stress_and_tangent(n, pos, X, node_dof, fibers, state, colptr, rowidx, Lv, signs, tau, dtau, sens, tangent):
     for _ in range(n):
         stress_and_tangent(pos, X, node_dof, fibers, state, 1.0, 0.0, colptr, rowidx, Lv, signs,
-                           tau, dtau, sens, tangent, tangent)
+                           tau, dtau, np.zeros(0), np.zeros(0), sens, tangent, tangent)
 
 
 def _microseconds(loop, repeats, *args):

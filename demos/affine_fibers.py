@@ -53,6 +53,8 @@ class AffineFibers(MicroscaleModelBase):
         parts = [self._evaluate(F[start:start + chunk]) for start in range(0, len(F), chunk)]
         tau = np.concatenate([t for t, _ in parts]) if parts else np.zeros((0, 3, 3))
         dtau = np.concatenate([d for _, d in parts]) if parts else np.zeros((0, 3, 3, 3, 3))
+        # no boundary term: every fiber follows F, so the stress at the RVE boundary is the
+        # averaged one (s = σ) and Q = 0 (docs/model.md §3), PointReport's None
         return tau, dtau, PointReport(np.ones(self.points, np.int64))
 
     def _evaluate(self, F):

@@ -80,6 +80,9 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("--movies", action="store_true", help="also animated GIFs of the networks of Figs 8-9")
     report.add_argument("--choices", nargs="+", default=(), metavar="JSON",
                         help="results of benchmarks/modelling_choices.py for the 'where we differ' section")
+    report.add_argument("--boundary-term", metavar="JSON",
+                        help="results of benchmarks/boundary_term.py: the comparison with and without the "
+                             "boundary term of equation (5)")
     fit = sub.add_parser("fit", help="fit Ef·Af of fiber-model shear scenes, or a plug-in's --parameter, to the "
                                      "shear target")
     fit.add_argument("scenes", nargs="+", help="one or more shear scenes; with several, also one picture of all")
@@ -88,6 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--weighting", choices=["relative", "absolute"], default="relative",
                      help="misfit at the target strains: relative (default) or absolute")
     fit.add_argument("--max-strain", type=float, help="fit only the target strains up to this one (default all)")
+    fit.add_argument("--min-strain", type=float, help="fit only the target strains from this one on (default all)")
     fit.add_argument("--parameter", help="plug-in scenes (model = 'microscale'): the microscale.parameters entry "
                                          "to fit, from the scene's value")
     networks = sub.add_parser("networks", help="fiber-network libraries").add_subparsers(dest="action", required=True)
@@ -127,7 +131,8 @@ def _run(args) -> None:
     elif args.command == "report":
         from fenicsfiber.scenes.report import write_report
 
-        page = write_report(scenes, args.thickness, movies=args.movies, choices=args.choices)
+        page = write_report(scenes, args.thickness, movies=args.movies, choices=args.choices,
+                            boundary_term=args.boundary_term)
         if MPI.COMM_WORLD.rank == 0:
             print(f"wrote {page}")
     elif args.command == "fit":
@@ -136,7 +141,7 @@ def _run(args) -> None:
         if args.parameter is not None and any(scene.microscale is None for scene in scenes):
             raise SceneError("fit: --parameter is for plug-in scenes (model = 'microscale'); a fiber model's "
                              "Ef·Af is fitted without it")
-        options = {"weighting": args.weighting, "max_strain": args.max_strain}
+        options = {"weighting": args.weighting, "max_strain": args.max_strain, "min_strain": args.min_strain}
         results = [fit_plugin_parameter(scene, args.parameter, **options) if scene.microscale is not None
                    else fit_fiber_stiffness(scene, args.draws, **options) for scene in scenes]
         if len(results) > 1 and MPI.COMM_WORLD.rank == 0 and scenes[0].outputs.pictures:

@@ -88,3 +88,19 @@ def test_the_traction_scene_takes_the_shear_fit_and_the_bound_needs_less_stiffne
     # equal Ef·Af, their fit needs more (demos/delaunay_shear.toml, from `fenicsfiber fit`)
     delaunay = load_scene(REPO / "demos" / "delaunay_shear.toml")
     assert delaunay.fibers.B == scene.microscale.parameters["B"] and EfAf < 0.95 * delaunay.fibers.EfAf
+
+
+def test_the_boundary_term_of_the_affine_plugin_is_zero_and_changes_nothing(shared_tmp):
+    """Every affine fiber follows F: the stress at the RVE boundary is the averaged one
+    (s = σ), so Q = 0 and the run with the term is the run without it, bit for bit."""
+    overrides = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 2,
+                 "output.xdmf": False, "output.pictures": False, "output.directory": str(shared_tmp)}
+    runs = [run_traction(load_scene(TRACTION, {**overrides, "name": f"affine_term_{term}",
+                                               "microscale.boundary_term": term}), progress=False)
+            for term in (False, True)]
+    without, with_term = runs
+    assert with_term["boundary_term_fa_mean_kPa_per_um"] == 0.0
+    assert with_term["stress_divergence_fa_mean_kPa_per_um"] > 0
+    for key in ("fa_displacement_mean_um", "fa_principal_stress_nodal_mean_Pa", "top_displacement_max_um",
+                "newton_iterations", "effective_stiffness_kPa"):
+        assert with_term[key] == without[key], key

@@ -90,6 +90,10 @@ def test_fit_weighting_and_strain_range(shared_tmp):
         fit_fiber_stiffness(scene, draws=1, weighting="squared")
     with pytest.raises(SceneError, match=r"max_strain must be >= 0.1"):
         fit_fiber_stiffness(scene, draws=1, max_strain=0.05)
+    with pytest.raises(SceneError, match=r"min_strain must be <= 0.5"):
+        fit_fiber_stiffness(scene, draws=1, min_strain=0.6)
+    with pytest.raises(SceneError, match=r"min_strain \(0.4\) must be <= max_strain \(0.3\)"):
+        fit_fiber_stiffness(scene, draws=1, min_strain=0.4, max_strain=0.3)
 
 
 def test_fit_rejects_a_continuum_scene():

@@ -306,18 +306,21 @@ def test_cli_sweeps_the_demo_scene_from_another_folder(tmp_path):
     assert done.returncode == 2 and "microscale.model: cannot read" in done.stderr
 
 
-@pytest.mark.parametrize("weighting, max_strain", [("relative", None), ("absolute", None), ("relative", 0.2)])
-def test_fit_of_a_plugin_parameter_is_the_least_squares_modulus(shared_tmp, weighting, max_strain):
+@pytest.mark.parametrize("weighting, max_strain, min_strain", [("relative", None, None), ("absolute", None, None),
+                                                               ("relative", 0.2, None), ("relative", None, 0.4)])
+def test_fit_of_a_plugin_parameter_is_the_least_squares_modulus(shared_tmp, weighting, max_strain, min_strain):
     """The plug-in's shear stress is G γ: the misfit Σ w (G γ − τ)² is least at
-    G = Σ w γ τ / Σ w γ² (w = 1/τ² relative, 1 absolute, 0 beyond max_strain), which
-    the search, that knows nothing of the law, must find."""
+    G = Σ w γ τ / Σ w γ² (w = 1/τ² relative, 1 absolute, 0 outside min_strain–max_strain),
+    which the search, that knows nothing of the law, must find."""
     scene = load_scene(SHEAR, {"loading.steps": 5, "output.directory": str(shared_tmp), "output.pictures": False})
-    result = fit_plugin_parameter(scene, "G", weighting=weighting, max_strain=max_strain)
+    result = fit_plugin_parameter(scene, "G", weighting=weighting, max_strain=max_strain, min_strain=min_strain)
     gamma, tau = np.array(SHEAR_TARGET).T
-    w = (1 / tau**2 if weighting == "relative" else np.ones_like(tau)) * (gamma <= (max_strain or 1.0) + 1e-12)
+    used = (gamma <= (max_strain or 1.0) + 1e-12) & (gamma >= (min_strain or 0.0) - 1e-12)
+    w = (1 / tau**2 if weighting == "relative" else np.ones_like(tau)) * used
     expected = np.sum(w * gamma * tau) / np.sum(w * gamma**2) * 1e-3  # Pa → kPa
     assert result["value"] == pytest.approx(expected, rel=1e-6)
     assert result["fitted_up_to_strain"] == (max_strain or 0.5) and result["trial_runs"] == len(result["trials"])
+    assert result["fitted_from_strain"] == (min_strain or 0.1)
     assert np.allclose(result["fitted_stress_Pa"], result["value"] * gamma * 1e3, rtol=1e-9)
     if MPI.COMM_WORLD.rank == 0:
         saved = json.loads((shared_tmp / "plugin_shear_fit" / "fit.json").read_text())

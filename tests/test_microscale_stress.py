@@ -162,3 +162,70 @@ def test_gauss_point_keys_do_not_depend_on_the_partition():
     assert len(np.unique(serial)) == len(serial) and np.array_equal(np.sort(serial), np.sort(parallel))
     order_s, order_p = np.argsort(serial), np.argsort(parallel)
     assert np.allclose(where[1][order_s], where[MPI.COMM_WORLD.size][order_p], atol=1e-12)
+
+
+class WithBoundaryTerm(demo.NumpyNeoHookean):
+    """The demo's model whose reports carry a boundary term J Q = c (F₀₀ − 1), or ``shape``
+    for a model that answers one of the wrong shape."""
+
+    c = np.array([0.3, -0.2, 0.1])  # kPa/µm
+
+    def __init__(self, points, shape=None):
+        super().__init__(points)
+        self.shape = shape
+
+    def evaluate(self, F):
+        tau, dtau, report = super().evaluate(F)
+        q = self.c[None, :] * (F[:, 0, 0] - 1.0)[:, None]
+        dq = np.zeros((len(F), 3, 3, 3))
+        dq[:, :, 0, 0] = self.c
+        report.boundary_term = (q.reshape(self.shape) if self.shape else q, dq)
+        return tau, dtau, report
+
+
+def test_a_plugin_boundary_term_enters_the_residual_and_jacobian_as_its_ufl_twin():
+    from dolfinx.fem import petsc as fem_petsc
+
+    from fenicsfiber import jit
+    from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+
+    gel = demo.small_gel()
+    count = gauss_points(gel.mesh).count
+    problems = [HyperelasticProblem(gel.mesh, MicroscaleStress(gel.mesh, WithBoundaryTerm(count), boundary_term=term),
+                                    *gel_traction(gel, 0.5)) for term in (False, True)]
+    for p in problems:
+        p.u.interpolate(lambda X: np.vstack([0.01 * X[1] + 1e-3 * X[0] * X[1], 2e-3 * X[0], 0 * X[0]]))
+    without, with_term = (p.internal_force() for p in problems)
+    with_term.axpy(-1.0, without)
+    u, V = problems[0].u, problems[0].V
+    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+    dx = ufl.Measure("dx", domain=gel.mesh, metadata={"quadrature_degree": FULL_DEGREE})
+    twin = ufl.inner(ufl.as_vector(WithBoundaryTerm.c) * ufl.grad(u)[0, 0], v) * dx
+    expected = fem_petsc.assemble_vector(jit.form(twin))
+    expected.ghostUpdate(addv=1, mode=0)  # ADD, REVERSE
+    with_term.axpy(-1.0, expected)
+    assert expected.norm() > 0 and with_term.norm() <= 1e-13 * expected.norm()
+    mats = []
+    for p in problems[::-1]:
+        A = fem_petsc.assemble_matrix(p.jacobian_form)
+        A.assemble()
+        mats.append(A)
+    mats[0].axpy(-1.0, mats[1])
+    twin_jacobian = fem_petsc.assemble_matrix(jit.form(ufl.derivative(twin, u, du)))
+    twin_jacobian.assemble()
+    mats[0].axpy(-1.0, twin_jacobian)
+    assert twin_jacobian.norm() > 0 and mats[0].norm() <= 1e-13 * twin_jacobian.norm()
+    for p in problems:
+        p.destroy()
+
+
+def test_a_plugin_boundary_term_of_the_wrong_shape_is_named():
+    from fenicsfiber.errors import PluginError
+
+    gel = demo.small_gel()
+    material = MicroscaleStress(gel.mesh, WithBoundaryTerm(gauss_points(gel.mesh).count, shape=(-1,)),
+                                boundary_term=True)
+    problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 0.5))
+    with pytest.raises(PluginError, match=r"report.boundary_term's J Q of shape \(\d+,\), expected \(\d+, 3\)"):
+        material.update()
+    problem.destroy()

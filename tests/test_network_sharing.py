@@ -56,8 +56,8 @@ def test_shares_answer_what_one_model_of_every_point_answers():
     library, fibers = growth_library(4), FIBERS
     options = SolverOptions(stress_rtol=1e-6, max_iterations=300, start="second_iterate")
     assignment = np.arange(13) % 4
-    whole = NetworkModel(library, fibers, assignment, options)
-    shares = [NetworkShare(rank, 3, library, fibers, assignment, options) for rank in range(3)]
+    whole = NetworkModel(library, fibers, assignment, options, boundary_term=True)
+    shares = [NetworkShare(rank, 3, library, fibers, assignment, options, True) for rank in range(3)]
     rng = np.random.default_rng(1)
     direction = rng.standard_normal((13, 3, 3))
     for command, scale in (("evaluate", 0.02), ("rebase", None), ("evaluate", 0.03), ("commit", None),
@@ -74,6 +74,8 @@ def test_shares_answer_what_one_model_of_every_point_answers():
             t, dt, part, _ = share.solve(F, True, None)
             assert np.array_equal(t, tau[share.mine]) and np.array_equal(dt, dtau[share.mine])
             assert np.array_equal(part.iterations, report.iterations[share.mine])
+            for mine, whole_term in zip(part.boundary_term, report.boundary_term):
+                assert np.array_equal(mine, whole_term[share.mine])
     fields = whole.committed_fields()
     for name, (sizes, flat) in fields.items():
         parts = [(share.mine, *share.committed_fields()[name]) for share in shares]
@@ -90,12 +92,16 @@ def needs_two_ranks():
         pytest.skip("compares a 2-rank run with a serial one: run under mpirun -n 2")
 
 
-def test_a_round_robin_run_on_two_ranks_is_the_serial_run(shared_tmp):
+@pytest.mark.parametrize("term", [False, True], ids=["div_sigma_0", "boundary_term"])
+def test_a_round_robin_run_on_two_ranks_is_the_serial_run(shared_tmp, term):
     needs_two_ranks()
-    shared = run_traction(small(shared_tmp / "shared", **{"network.parallel": "round_robin"}), progress=False)
-    serial = run_traction(small(shared_tmp / f"serial{MPI.COMM_WORLD.rank}"), MPI.COMM_SELF, progress=False)
-    for key in EXACT:
+    shared = run_traction(small(shared_tmp / "shared", **{"network.parallel": "round_robin",
+                                                          "network.boundary_term": term}), progress=False)
+    serial = run_traction(small(shared_tmp / f"serial{MPI.COMM_WORLD.rank}", **{"network.boundary_term": term}),
+                          MPI.COMM_SELF, progress=False)
+    for key in EXACT + (("boundary_term_ratio_fa_mean", "boundary_term_fa_mean_kPa_per_um") if term else ()):
         assert shared[key] == serial[key], key
+    assert ("boundary_term_ratio_fa_mean" in shared) == term
     # Gauss point p on rank p mod 2: the larger share holds ceil(N/2) of the N = 8 × cells points
     points = 8 * shared["cells"]
     assert shared["ranks"] == 2 and shared["network_points_imbalance"] == -(-points // 2) / (points / 2)

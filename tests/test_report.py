@@ -111,3 +111,34 @@ def test_tracked_networks_are_in_equilibrium_at_every_step(report):
                                     float(saved["EfAf"]), float(saved["B"]))
             interior = ~saved[f"{name}_boundary"]
             assert np.abs(force[interior]).max() <= 1e-6 * np.abs(force).max()
+
+
+def test_the_boundary_term_study_joins_the_comparison_section(report, shared_tmp):
+    """report --boundary-term: the study's rows with and without the term (here the small
+    Delaunay run of the comparison and the same scene with the term) beside the paper."""
+    from fenicsfiber.analysis.boundary_term import study_row
+
+    folder, page, summary = report
+    traction, delaunay, shear = scenes(folder)
+    with_term = load_scene(REPO / "demos" / "delaunay_traction.toml",
+                           {**GEL, "output.directory": str(folder), "network.count": 6, "name": "delaunay_term",
+                            "network.boundary_term": True, "geometry.thickness": 10.0})
+    on = run_scene(with_term, progress=False)
+    off = summary["models"]["delaunay"]["runs"][0]
+    rows = [study_row("delaunay", 10.0, False, off), study_row("delaunay", 10.0, True, on)]
+    study = Path(MPI.COMM_WORLD.bcast(str(shared_tmp / "boundary_term.json")))
+    if MPI.COMM_WORLD.rank == 0:
+        study.write_text(json.dumps({"comparison": rows}))
+    MPI.COMM_WORLD.barrier()
+    page = write_report([traction, delaunay, shear], THICKNESSES, boundary_term=study)
+    if MPI.COMM_WORLD.rank == 0:
+        text = page.read_text()
+        assert "With and without the boundary term of equation (5)" in text
+        assert f"<td>{on['fa_displacement_mean_um']:.3g}</td>" in text and on["boundary_term_ratio_fa_mean"] > 0
+        assert f"<td>{on['wall_time_s'] / off['wall_time_s']:.3g}</td>" in text
+    broken = Path(MPI.COMM_WORLD.bcast(str(shared_tmp / "broken.json")))
+    if MPI.COMM_WORLD.rank == 0:
+        broken.write_text(json.dumps({"rows": []}))
+    MPI.COMM_WORLD.barrier()
+    with pytest.raises(SceneError, match="--boundary-term .*broken.json: not a boundary_term.py result"):
+        write_report([traction, delaunay, shear], THICKNESSES, boundary_term=broken)

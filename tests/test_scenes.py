@@ -71,6 +71,18 @@ def test_preset_fills_in_only_what_the_scene_leaves_out(tmp_path):
     for demo in ("growth_traction.toml", "delaunay_traction.toml"):
         assert load_scene(REPO / "demos" / demo).network.solver["start"] == "second_iterate"
         assert load_scene(REPO / "demos" / demo, {"preset": "paper"}).network.solver["start"] == "committed"
+    # the boundary term of volume averaging: the paper's system under its preset; a scene's wins
+    for demo in ("growth_traction.toml", "delaunay_traction.toml"):
+        assert load_scene(REPO / "demos" / demo, {"preset": "paper"}).network.boundary_term is True
+        assert (load_scene(REPO / "demos" / demo).network.boundary_term
+                is PRESETS["default"]["network.boundary_term"][demo.split("_")[0]])
+        assert load_scene(REPO / "demos" / demo, {"preset": "paper", "network.boundary_term": False}
+                          ).network.boundary_term is False
+    assert load_scene(REPO / "demos" / "plugin_traction.toml", {"preset": "paper"}).microscale.boundary_term is True
+    with pytest.raises(SceneError, match="network.boundary_term must be true or false, got 1"):
+        load_scene(REPO / "demos" / "delaunay_traction.toml", {"network.boundary_term": 1})
+    with pytest.raises(SceneError, match="microscale.boundary_term must be true or false"):
+        load_scene(REPO / "demos" / "plugin_traction.toml", {"microscale.boundary_term": "yes"})
     growth_shear = REPO / "demos" / "growth_shear.toml"
     assert load_scene(growth_shear).network.solver == load_scene(growth_shear, {"preset": "paper"}).network.solver
     # a shear scene's steps are its curve's points: no preset touches them

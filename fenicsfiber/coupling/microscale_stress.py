@@ -22,6 +22,10 @@ the partition).  ``plug_in`` gives a ``MicroscaleStress``, or for a ``Restartabl
 (``committed_fields``, ``restore_fields`` besides) a ``RestartableMicroscaleStress``,
 whose runs checkpoints can save and resume.  ``NetworkStress`` is the latter with the
 fiber networks as the model.
+
+With ``boundary_term=True`` the residual also holds ∫ J Q · v dX and the Jacobian its
+derivative, the boundary term of volume averaging (docs/model.md §3) that the model's
+report carries (``BoundaryTermReport``; none: Q = 0), in two more quadrature functions.
 """
 
 from __future__ import annotations
@@ -42,7 +46,8 @@ from fenicsfiber import jit
 from fenicsfiber.errors import PluginError
 from fenicsfiber.materials.lifecycle import QuadraturePointBase
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
-from fenicsfiber.problem.protocols import MicroscaleModel, MicroscaleReport, PointFields, RestartableModel
+from fenicsfiber.problem.protocols import (BoundaryTermReport, MicroscaleModel, MicroscaleReport, PointFields,
+                                           RestartableModel)
 from fenicsfiber.networks.stress_measures import first_piola
 
 _log = logging.getLogger(__name__)
@@ -89,11 +94,13 @@ class MicroscaleStress(QuadraturePointBase):
     ``matrix`` is a continuum ``StrainEnergy`` (kPa) that the problem adds at the macro
     scale with the scene's volumetric rule, or None.  ``points`` is ``gauss_points(domain)``
     where the caller has it already (it built the model at them).  ``summary_prefix`` names
-    the keys of ``solver_summary`` (``<prefix>_evaluations``, ``time_<prefix>_kernel_s``, …)."""
+    the keys of ``solver_summary`` (``<prefix>_evaluations``, ``time_<prefix>_kernel_s``, …).
+    ``boundary_term``: the balance is div σ = Q (the model's Q) instead of div σ = 0."""
 
     summary_prefix = "microscale"
 
-    def __init__(self, domain, model: MicroscaleModel, matrix=None, points: GaussPoints | None = None):
+    def __init__(self, domain, model: MicroscaleModel, matrix=None, points: GaussPoints | None = None,
+                 boundary_term: bool = False):
         if not isinstance(model, MicroscaleModel):
             raise TypeError(f"model must implement fenicsfiber.problem.protocols.MicroscaleModel, "
                             f"got {type(model).__name__}")
@@ -111,6 +118,13 @@ class MicroscaleStress(QuadraturePointBase):
         self._dP = fem.Function(fem.functionspace(
             domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3, 3, 3), degree=FULL_DEGREE)))
         self._slots = self._P.function_space.dofmap.list[self.cells].ravel()
+        self.boundary_term = bool(boundary_term)
+        if self.boundary_term:  # J Q and d(J Q)/dF (docs/model.md §3), on the same points
+            self._q = fem.Function(fem.functionspace(
+                domain, basix.ufl.quadrature_element(cell, value_shape=(3,), degree=FULL_DEGREE)))
+            self._dq = fem.Function(fem.functionspace(
+                domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3, 3), degree=FULL_DEGREE)))
+        self._Q = None  # Q (kPa/µm, current volume) at the owned Gauss points, last update
         self.failures = []
         self.last_report = None
         self._seconds = np.zeros(3)  # this rank's time in: F expression, the model, everything in update
@@ -130,7 +144,11 @@ class MicroscaleStress(QuadraturePointBase):
         i, j, k, l = ufl.indices(4)
         residual = ufl.inner(self._P, ufl.grad(v)) * dx
         tangent = ufl.as_tensor(self._dP[i, j, k, l] * ufl.grad(du)[k, l], (i, j))
-        return residual, ufl.inner(tangent, ufl.grad(v)) * dx
+        jacobian = ufl.inner(tangent, ufl.grad(v)) * dx
+        if self.boundary_term:  # div σ = Q: + ∫ J Q · v dX (one degree, one integral)
+            residual += ufl.inner(self._q, v) * dx
+            jacobian += ufl.inner(ufl.as_vector(self._dq[i, k, l] * ufl.grad(du)[k, l], i), v) * dx
+        return residual, jacobian
 
     def deformation_gradient(self) -> np.ndarray:
         return self._F.eval(self.domain, self.cells).reshape(-1, 3, 3)
@@ -177,6 +195,11 @@ class MicroscaleStress(QuadraturePointBase):
         P, dP = first_piola(tau, dtau, F)
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
         self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
+        if self.boundary_term:
+            q, dq = self._boundary_term_of(report)
+            self._Q = q / np.linalg.det(F)[:, None]
+            self._q.x.array.reshape(-1, 3)[self._slots] = q
+            self._dq.x.array.reshape(-1, 27)[self._slots] = dq.reshape(-1, 27)
         self._accepted(report)
         self._seconds[2] += time.perf_counter() - started
         return True
@@ -211,7 +234,25 @@ class MicroscaleStress(QuadraturePointBase):
             if np.shape(value) != shape:
                 return (f"{type(self.model).__name__}.evaluate returned {name} of shape "
                         f"{np.shape(value)}, expected {shape} (MicroscaleModel)")
+        term = report.boundary_term if self.boundary_term and isinstance(report, BoundaryTermReport) else None
+        if term is not None:
+            if not (isinstance(term, tuple) and len(term) == 2):
+                return (f"{type(self.model).__name__}.evaluate returned report.boundary_term as {_described(term)}, "
+                        "expected None or the tuple (J Q, d(J Q)/dF) (BoundaryTermReport)")
+            for name, value, shape in (("J Q", term[0], (n, 3)), ("d(J Q)/dF", term[1], (n, 3, 3, 3))):
+                if np.shape(value) != shape:
+                    return (f"{type(self.model).__name__}.evaluate returned report.boundary_term's {name} of "
+                            f"shape {np.shape(value)}, expected {shape} (BoundaryTermReport)")
         return None
+
+    def _boundary_term_of(self, report) -> tuple[np.ndarray, np.ndarray]:
+        """(J Q, d(J Q)/dF) from the report, zeros where it carries none (checked by
+        ``_contract_breach``)."""
+        term = report.boundary_term if isinstance(report, BoundaryTermReport) else None
+        n = self.model.points
+        if term is None:
+            return np.zeros((n, 3)), np.zeros((n, 3, 3, 3))
+        return np.asarray(term[0], np.float64), np.asarray(term[1], np.float64)
 
     @staticmethod
     def _unreported(tau, dtau, failures) -> list[tuple[int, float]]:
@@ -260,6 +301,11 @@ class MicroscaleStress(QuadraturePointBase):
         last update (without the matrix term, which the problem integrates)."""
         return self._sigma
 
+    def boundary_term_gauss(self) -> np.ndarray | None:
+        """Q (kPa/µm, per current volume) at the Gauss points of the owned cells, from the
+        last update; None where the term is off."""
+        return self._Q if self.boundary_term else None
+
     def commit(self) -> None:
         self.model.commit()
 
@@ -302,11 +348,12 @@ class RestartableMicroscaleStress(MicroscaleStress):
     that a checkpoint saves the model's committed state (by ``point_keys``) and the
     counters of the run so far, and a restart on any rank count continues exactly."""
 
-    def __init__(self, domain, model: RestartableModel, matrix=None, points: GaussPoints | None = None):
+    def __init__(self, domain, model: RestartableModel, matrix=None, points: GaussPoints | None = None,
+                 boundary_term: bool = False):
         if not isinstance(model, RestartableModel):
             raise TypeError(f"model must implement fenicsfiber.problem.protocols.RestartableModel "
                             f"(committed_fields, restore_fields), got {type(model).__name__}")
-        super().__init__(domain, model, matrix, points)
+        super().__init__(domain, model, matrix, points, boundary_term)
 
     def committed_state(self) -> tuple[PointFields, dict]:
         return self.model.committed_fields(), self._counters()
@@ -324,8 +371,10 @@ class RestartableMicroscaleStress(MicroscaleStress):
         self._forget_evaluation()
 
 
-def plug_in(domain, model: MicroscaleModel, matrix=None, points: GaussPoints | None = None) -> MicroscaleStress:
+def plug_in(domain, model: MicroscaleModel, matrix=None, points: GaussPoints | None = None,
+            boundary_term: bool = False) -> MicroscaleStress:
     """The problem's material for ``model`` at ``points = gauss_points(domain)`` (given if
-    the caller has them): restartable (checkpoints) where the model is a ``RestartableModel``."""
+    the caller has them): restartable (checkpoints) where the model is a ``RestartableModel``;
+    ``boundary_term``: with the model's Q in the balance (div σ = Q)."""
     kind = RestartableMicroscaleStress if isinstance(model, RestartableModel) else MicroscaleStress
-    return kind(domain, model, matrix, points)
+    return kind(domain, model, matrix, points, boundary_term)

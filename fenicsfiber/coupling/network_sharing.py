@@ -40,9 +40,9 @@ class NetworkShare:
     Rank 0's ``SharedNetworkModel`` calls its methods on every rank (``_call``); each
     takes and returns whole-problem arrays cut to and from the share."""
 
-    def __init__(self, rank: int, size: int, library, fibers, network_of_point, options):
+    def __init__(self, rank: int, size: int, library, fibers, network_of_point, options, boundary_term=False):
         self.mine = share_points(rank, size, len(network_of_point))
-        self.model = NetworkModel(library, fibers, np.asarray(network_of_point)[self.mine], options)
+        self.model = NetworkModel(library, fibers, np.asarray(network_of_point)[self.mine], options, boundary_term)
 
     def solve(self, F, tangent, linearise):
         started = time.perf_counter()
@@ -82,12 +82,13 @@ _READING = (NetworkShare.x, NetworkShare.barely_moved, NetworkShare.committed_fi
 class SharedNetworkModel:
     """Rank 0's NetworkModel whose points are solved on every rank (``NetworkShare``)."""
 
-    def __init__(self, comm, library, fibers, network_of_point, options):
+    def __init__(self, comm, library, fibers, network_of_point, options, boundary_term=False):
         self.comm, self.library, self.fibers = comm, library, fibers
         self.network_of_point = np.asarray(network_of_point, np.int64)
         self._options = options or SolverOptions()
+        self.boundary_term = bool(boundary_term)
         self.shares = [share_points(rank, comm.size, self.points) for rank in range(comm.size)]  # points by rank
-        self._call(_start, library, fibers, self.network_of_point, self._options)
+        self._call(_start, library, fibers, self.network_of_point, self._options, self.boundary_term)
         sizes = library.ndof[self.network_of_point]
         self.x_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._x = None  # the points' interior positions, gathered when first read after a change
@@ -168,6 +169,8 @@ class SharedNetworkModel:
         report = Report(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
                         np.empty(n, np.bool_))
         lin = None if linearise is None else np.asarray(linearise, np.bool_)
+        if self.boundary_term:
+            report.boundary_term = (np.empty((n, 3)), np.empty((n, 3, 3, 3)) if tangent else None)
         for rank, (mine, (t, dt, part, seconds)) in enumerate(zip(self.shares, self._call(NetworkShare.solve, F, tangent,
                                                                                               lin))):
             tau[mine] = t
@@ -175,6 +178,10 @@ class SharedNetworkModel:
                 dtau[mine] = dt
             for name in ("codes", "iterations", "residuals", "saddle_escapes", "linearised"):
                 getattr(report, name)[mine] = getattr(part, name)
+            if self.boundary_term:
+                for whole, share in zip(report.boundary_term, part.boundary_term):
+                    if whole is not None:
+                        whole[mine] = share
             self.rank_seconds[rank] += seconds
         if raise_on_failure and not report.converged.all():
             raise NetworkConvergenceError(report.failures)
@@ -280,8 +287,8 @@ class NetworkService:
     def __init__(self, comm):
         self.comm = comm
 
-    def model(self, library, fibers, network_of_point, options) -> SharedNetworkModel:
-        return SharedNetworkModel(self.comm, library, fibers, network_of_point, options)
+    def model(self, library, fibers, network_of_point, options, boundary_term=False) -> SharedNetworkModel:
+        return SharedNetworkModel(self.comm, library, fibers, network_of_point, options, boundary_term)
 
     def __enter__(self):
         return self

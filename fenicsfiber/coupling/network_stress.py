@@ -11,8 +11,8 @@ saddle whose tangent the stability test must not read, and restart from a checkp
 any rank count (``RestartableMaterial``).
 
 Macro balance solved: div σ = 0 with σ the volume-averaged network stress plus the
-matrix term; the boundary correction term of volume averaging is neglected, as is
-usual with affine RVE boundaries (docs/model.md §3).
+matrix term, or with ``boundary_term`` div σ = Q, the boundary term of volume averaging
+that the networks' boundary forces give (docs/model.md §3).
 """
 
 from __future__ import annotations
@@ -40,21 +40,22 @@ class NetworkStress(RestartableMicroscaleStress):
     """Stress supplier for HyperelasticProblem: one network per Gauss point, assigned by
     ``placement`` ("cell" or "position", ``network_assignment``) from ``library``.
 
-    ``matrix`` is a NeoHookean (kPa) that the problem adds at the macro scale, or None."""
+    ``matrix`` is a NeoHookean (kPa) that the problem adds at the macro scale, or None;
+    ``boundary_term``: the balance div σ = Q (docs/model.md §3)."""
 
     summary_prefix = "network"
 
     def __init__(self, domain, library, fibers, matrix=None, options=None, seed: int = 0,
-                 placement: str = "cell", service=None):
+                 placement: str = "cell", service=None, boundary_term: bool = False):
         from fenicsfiber.networks.model import NetworkModel
 
         layout = gauss_points(domain)
         npts = len(layout.reference)
         ids = network_assignment(placement, layout.original, npts, len(library.networks), seed, layout.positions)
         # ``service``: a NetworkService (network_sharing.py) whose ranks solve the networks
-        model = (NetworkModel(library, fibers, ids, options) if service is None
-                 else service.model(library, fibers, ids, options))
-        super().__init__(domain, model, matrix, layout)
+        model = (NetworkModel(library, fibers, ids, options, boundary_term) if service is None
+                 else service.model(library, fibers, ids, options, boundary_term))
+        super().__init__(domain, model, matrix, layout, boundary_term)
         self._regularised = []  # per committed step: networks equilibrated only with the fallback tether
         self._at_saddle = []  # per committed step: networks the saddle escapes left at a saddle
         self._saddle_escapes = 0  # over the committed steps: saddles the network solver left

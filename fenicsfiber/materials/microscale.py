@@ -24,10 +24,13 @@ import numpy as np
 class PointReport:
     """What ``evaluate`` says besides the stresses: the work per point, (points,) int (0
     where a point's state did not move from its start), and the (point index, residual)
-    of each point that failed (its stress NaN)."""
+    of each point that failed (its stress NaN), and optionally the boundary term."""
 
     iterations: np.ndarray
     failures: list[tuple[int, float]] = dataclasses.field(default_factory=list)
+    #: the boundary term of volume averaging, (J Q (points, 3) kPa/µm, d(J Q)/dF (points,
+    #: 3, 3, 3)), read where the scene switches it on; None: Q = 0 (BoundaryTermReport)
+    boundary_term: tuple[np.ndarray, np.ndarray] | None = None
 
 
 class MicroscaleModelBase:

@@ -51,7 +51,7 @@ def _below_affine_energy(x_predicted, x_last, X, node_dof, fibers, L, EfAf, B, F
 @njit(cache=True)
 def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                      nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol,
-                     stress_rtol, tether, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent):
+                     stress_rtol, tether, max_it, x_int, want_sensitivity, sens, tau, dtau, want_tangent, face, dface):
     """solve_network on library network k, sliced out of the concatenated arrays."""
     n0, n1 = node_ptr[k], node_ptr[k + 1]
     f0, f1 = fiber_ptr[k], fiber_ptr[k + 1]
@@ -61,7 +61,7 @@ def _solve_network_k(k, Fq, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_m
     return solve_network(Fq, X[n0:n1], node_dof[n0:n1], fibers[f0:f1], L[f0:f1], fiber_map[f0:f1],
                          colptr[d0 + k:d1 + k + 1], rowidx[z0:z1], rowptr[d0 + k:d1 + k + 1],
                          rowcol[e0:e1], rowoff[e0:e1], EfAf, B, inv_a2[k], rtol, atol, stress_rtol, tether, max_it,
-                         x_int, want_sensitivity, sens, tau, dtau, want_tangent)
+                         x_int, want_sensitivity, sens, tau, dtau, want_tangent, face, dface)
 
 
 @njit(cache=True, parallel=True)
@@ -69,9 +69,11 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                    dof_ptr, colptr, nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B,
                    rtol, atol, stress_rtol, tether, fallback_tether, max_it, x_state, x_ptr, sens_state, F_last,
                    has_sens, predictor, prefer_tether,
-                   want_tangent, tau, dtau, codes, iterations, residuals, escapes, solve):
+                   want_tangent, tau, dtau, codes, iterations, residuals, escapes, solve, face, dface):
     """All quadrature points with ``solve[qp]`` in parallel (the others are left as they
-    are: the caller linearises them); each has its own interior positions in x_state."""
+    are: the caller linearises them); each has its own interior positions in x_state.
+    ``face`` (points × 9) and ``dface`` (points × 81) receive the boundary forces per face
+    pair and their derivative where they have columns (points × 0: not asked)."""
     for qp in prange(F.shape[0]):
         if not solve[qp]:
             continue
@@ -114,13 +116,13 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
         if plain:
             code, it, res, esc = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                                 tau[qp], dtau[qp], want_tangent)
+                                                 tau[qp], dtau[qp], want_tangent, face[qp], dface[qp])
             if code != CONVERGED and used_sensitivity:  # retry from the last state, affine start
                 x_int[:] = x_start
                 affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
                 code, it2, res, esc2 = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                                 tau[qp], dtau[qp], want_tangent)
+                                                 tau[qp], dtau[qp], want_tangent, face[qp], dface[qp])
                 it += it2
                 esc += esc2
             if code != CONVERGED and strain_size(F_last[qp]) > STRAIN_FLOOR:
@@ -138,7 +140,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
                     last = want_tangent and sub == SUBSTEPS
                     code, it2, res, esc2 = _solve_network_k(k, F_sub, node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                     nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, tether, max_it, x_int, predictor, sens,
-                                                 tau[qp], dtau[qp], last)
+                                                 tau[qp], dtau[qp], last, face[qp], dface[qp])
                     it += it2
                     esc += esc2
                     if code != CONVERGED:
@@ -154,7 +156,7 @@ def evaluate_batch(F, network_of_point, node_ptr, X, node_dof, fiber_ptr, fibers
             affine_increment(x_int, Xk, dofs, F[qp], F_last[qp])
             code, it2, res, esc2 = _solve_network_k(k, F[qp], node_ptr, X, node_dof, fiber_ptr, fibers, L, fiber_map, dof_ptr, colptr,
                 nnz_ptr, rowidx, rowptr, rent_ptr, rowcol, rowoff, inv_a2, EfAf, B, rtol, atol, stress_rtol, strength, FALLBACK_ITERATIONS * max_it, x_int, predictor, sens,
-                                             tau[qp], dtau[qp], want_tangent)
+                                             tau[qp], dtau[qp], want_tangent, face[qp], dface[qp])
             it += it2
             esc += esc2
             strength *= 10.0

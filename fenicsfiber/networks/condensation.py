@@ -21,14 +21,32 @@ from fenicsfiber.networks.sparse_ldl import solve_columns
 
 
 @njit(cache=True)
+def face_axis(X, b):
+    """The axis m of the cube face (±m) that boundary node b lies on, or beyond which it
+    lies furthest: the largest |X_m| (the first on a tie)."""
+    m = 0
+    for k in (1, 2):
+        if abs(X[b, k]) > abs(X[b, m]):
+            m = k
+    return m
+
+
+@njit(cache=True)
 def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowidx, Lv, signs,
-                       tau, dtau, sens, want_tangent, want_sensitivity):
+                       tau, dtau, face, dface, sens, want_tangent, want_sensitivity):
     """Write τ (into ``tau``, 3×3) at the equilibrium ``pos``; on request dτ/dF (``dtau``,
     81 entries, index 27 i + 9 j + 3 k + l for dτ_ij/dF_kl) and dx_int/dF (``sens``,
     ndof × 9), from the LDLᵀ factor (colptr, rowidx, Lv, signs) of the interior Hessian
-    and the fiber states at ``pos`` (``energy_terms.assemble``'s ``state``)."""
+    and the fiber states at ``pos`` (``energy_terms.assemble``'s ``state``).
+
+    Where ``face`` has 9 entries (else 0: not asked), face[3 i + m] = Σ f_i over the
+    boundary nodes on the faces ±m (nN, f the force on the network there, as in τ), and
+    with the tangent dface[27 i + 9 m + 3 k + l] its derivative along F_kl."""
     ndof = len(colptr) - 1
     tau[:, :] = 0.0
+    faces = len(face) > 0
+    if faces:
+        face[:] = 0.0
     M = np.zeros((3, 3))  # Σ_b X_b ⊗ f_b
     need_z = want_tangent or want_sensitivity
     R = np.zeros((ndof, 9)) if need_z else np.zeros((0, 9))
@@ -41,6 +59,12 @@ def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowi
         l, T, k, n = state[f, 0], state[f, 1], state[f, 2], state[f, 3:]
         add_boundary_virial(pos, node_dof, p, q, T, n, inv_a2, tau)
         add_boundary_virial(X, node_dof, p, q, T, n, 1.0, M)
+        if faces:
+            for b, sign in ((p, -1.0), (q, 1.0)):
+                if node_dof[b] < 0:
+                    m = face_axis(X, b)
+                    for i in range(3):
+                        face[3 * i + m] += sign * T * n[i]
         if need_z and (dp >= 0 or dq >= 0):
             fiber_block(k, T, l, n, Kf)
             a, b = (p, q) if dp >= 0 else (q, p)  # a interior, b boundary
@@ -67,6 +91,9 @@ def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowi
     if not want_tangent:
         return
     dtau[:] = 0.0
+    faces = faces and len(dface) > 0
+    if faces:
+        dface[:] = 0.0
     for i in range(3):
         for j in range(3):
             for ll in range(3):
@@ -97,3 +124,5 @@ def stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowi
                         s += Kf[j, r] * (Va[r, c] - Vo[r, c])
                     for i in range(3):
                         dtau[27 * i + 9 * j + c] += inv_a2 * pos[a, i] * s
+                    if faces:
+                        dface[27 * j + 9 * face_axis(X, a) + c] += s

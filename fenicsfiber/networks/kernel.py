@@ -79,9 +79,11 @@ def _stress_converged(pos, step, node_dof, fibers, state, stress_rtol, floor):
 @njit(cache=True)
 def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, rowcol, rowoff,
                   EfAf, B, inv_a2, rtol, atol, stress_rtol, tether, max_it, x_int, want_sensitivity, sens, tau, dtau,
-                  want_tangent):
+                  want_tangent, face, dface):
     """Equilibrate one network at F (x_int in/out); fill τ = Jσ (kPa) and, if asked,
-    dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF.
+    dτ/dF (81 values, [i, j, k, l] = ∂τ_ij/∂F_kl) and the sensitivity dx_int/dF; where
+    ``face`` (9) and ``dface`` (81 or 0) are not empty, the boundary forces per face pair
+    and their derivative (``condensation.stress_and_tangent``).
 
     Each step: exact Newton where the Hessian is positive semidefinite, else the
     modified (compressed-fiber geometric stiffness dropped) one; no step component
@@ -238,7 +240,7 @@ def solve_network(F, X, node_dof, fibers, L, fiber_map, colptr, rowidx, rowptr, 
     # factorisation of that step (off by O(last step)).  The tangent keeps every soft
     # mode: only exact mechanisms are dropped
     stress_and_tangent(pos, X, node_dof, fibers, state, inv_a2, kt, colptr, rowidx, Lv, signs,
-                       tau, dtau, sens, code == CONVERGED and want_tangent,
+                       tau, dtau, face, dface, sens, code == CONVERGED and want_tangent,
                        code == CONVERGED and want_sensitivity)
     return code, it, res, escapes
 

@@ -93,6 +93,9 @@ class Report:
     residuals: np.ndarray
     saddle_escapes: np.ndarray  # converged states rejected as saddles, left along negative curvature
     linearised: np.ndarray  # not solved: stress linearised from the committed solve (SolverOptions.skip_tol)
+    # (J Q, d(J Q)/dF): the boundary term per reference volume (kPa/µm) and its derivative
+    # (networks/boundary_term.py), where the model was built with boundary_term=True
+    boundary_term: tuple[np.ndarray, np.ndarray | None] | None = None
 
     @property
     def converged(self) -> np.ndarray:
@@ -147,11 +150,14 @@ class CompiledLibrary:
 
 
 class NetworkModel:
-    """Networks at ``len(network_of_point)`` quadrature points, drawn from ``library``."""
+    """Networks at ``len(network_of_point)`` quadrature points, drawn from ``library``;
+    with ``boundary_term`` each solve's report carries the boundary term of volume
+    averaging (``Report.boundary_term``, docs/model.md §3)."""
 
     def __init__(self, library: CompiledLibrary, fibers: FiberParameters, network_of_point,
-                 options: SolverOptions | None = None):
+                 options: SolverOptions | None = None, boundary_term: bool = False):
         self.library, self.fibers = library, fibers
+        self.boundary_term = bool(boundary_term)
         self.options = options or SolverOptions()
         assignment = np.asarray(network_of_point, np.int64)
         if assignment.ndim != 1 or assignment.min() < 0 or assignment.max() >= len(library.networks):
@@ -160,6 +166,7 @@ class NetworkModel:
         # σ = Σ x̂ f / (J a²), a = sqrt(L̂ Af / φ) the physical RVE side (µm)
         sides = np.array([fibers.rve_side(t) for t in library.total_length])
         self.inv_a2 = 1.0 / sides**2
+        self.inv_a3 = 1.0 / sides**3
         sizes = library.ndof[assignment]
         self.x_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         x = np.concatenate([library.x_reference[k] for k in assignment]) if len(assignment) else np.empty(0)
@@ -180,6 +187,9 @@ class NetworkModel:
             "tau_base": np.zeros((len(assignment), 3, 3)),
             "dtau_base": np.zeros((len(assignment), 81)),
             "has_base": np.zeros(len(assignment), np.bool_),
+            # the boundary forces per face pair and their derivative of that solve (boundary_term)
+            "face_base": np.zeros((len(assignment), 9 if self.boundary_term else 0)),
+            "dface_base": np.zeros((len(assignment), 81 if self.boundary_term else 0)),
             # SolverOptions.secant: the committed state one step before (x, F_last)
             "x_prev": x.copy() if self.options.secant else np.zeros(0),
             "F_prev": np.tile(np.eye(3), (len(assignment) if self.options.secant else 0, 1, 1)),
@@ -245,6 +255,8 @@ class NetworkModel:
         return {"x": ndof, "sens": 9 * ndof if self.options.predictor else 0 * ones,
                 "F_last": 9 * ones, "has_sens": ones, "prefer_tether": ones,
                 "tau_base": 9 * ones, "dtau_base": 81 * ones, "has_base": ones,
+                "face_base": (9 if self.boundary_term else 0) * ones,
+                "dface_base": (81 if self.boundary_term else 0) * ones,
                 "x_prev": ndof if self.options.secant else 0 * ones, "F_prev": (9 if self.options.secant else 0) * ones}
 
     def committed_fields(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -299,6 +311,8 @@ class NetworkModel:
         n = self.points
         tau = np.zeros((n, 3, 3))
         dtau = np.zeros((n, 81)) if tangent else np.zeros((n, 0))
+        face = np.zeros((n, 9 if self.boundary_term else 0))
+        dface = np.zeros((n, 81 if self.boundary_term and tangent else 0))
         skip = np.zeros(n, np.bool_) if linearise is None or not tangent else np.asarray(linearise, np.bool_)
         if skip.any():
             if not np.all(self.has_base[skip]):
@@ -307,6 +321,10 @@ class NetworkModel:
             tau[skip] = self.tau_base[skip] + np.einsum("pij,pj->pi", self.dtau_base[skip].reshape(-1, 9, 9),
                                                        dF).reshape(-1, 3, 3)
             dtau[skip] = self.dtau_base[skip]
+            if self.boundary_term:
+                face[skip] = self.face_base[skip] + np.einsum("pij,pj->pi", self.dface_base[skip].reshape(-1, 9, 9),
+                                                             dF).reshape(-1, 9)
+                dface[skip] = self.dface_base[skip]
         if self.options.secant and not self.rebased:
             self._secant_start(F, ~skip)
         report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, np.int64), skip)
@@ -317,16 +335,26 @@ class NetworkModel:
             lib.rowcol, lib.rowoff, self.inv_a2, self.fibers.EfAf, self.fibers.B, opt.rtol, opt.atol,
             opt.stress_rtol, opt.tether, opt.fallback_tether, opt.max_iterations, self.x, self.x_ptr, self.sens, self.F_last,
             self.has_sens, opt.predictor, self.prefer_tether, tangent, tau, dtau, report.codes, report.iterations, report.residuals,
-            report.saddle_escapes, ~skip)
+            report.saddle_escapes, ~skip, face, dface)
         bad = ~report.converged
         if tangent:  # the solved points' new linearisation base (committed with the state)
             solved = ~skip & ~bad
             self.tau_base[solved], self.dtau_base[solved], self.has_base[solved] = tau[solved], dtau[solved], True
+            if self.boundary_term:
+                self.face_base[solved], self.dface_base[solved] = face[solved], dface[solved]
         tau[bad] = np.nan
         if tangent:
             dtau[bad] = np.nan
         if raise_on_failure and bad.any():
             raise NetworkConvergenceError(report.failures)
+        if self.boundary_term:
+            from fenicsfiber.networks.boundary_term import boundary_term
+
+            q, dq = boundary_term(face, dface if tangent else None, F, self.inv_a3[self.network_of_point])
+            q[bad] = np.nan
+            if tangent:
+                dq[bad] = np.nan
+            report.boundary_term = (q, dq)
         J = np.linalg.det(F)
         sigma = tau / J[:, None, None]
         return tau, sigma, (dtau.reshape(n, 3, 3, 3, 3) if tangent else None), report

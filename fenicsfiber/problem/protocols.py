@@ -74,6 +74,17 @@ class MicroscaleReport(Protocol):
 
 
 @runtime_checkable
+class BoundaryTermReport(MicroscaleReport, Protocol):
+    """A report that carries the boundary term of volume averaging (docs/model.md §3),
+    read where the scene switches the term on: ``boundary_term`` is None (the model's Q
+    is zero: s = σ everywhere, as for any model without a microstructure) or the tuple
+    (J Q, d(J Q)/dF) of shapes (points, 3) and (points, 3, 3, 3) at [:, i, k, l], J Q
+    per reference volume in kPa/µm (nN/µm³)."""
+
+    boundary_term: tuple[np.ndarray, np.ndarray] | None
+
+
+@runtime_checkable
 class MicroscaleModel(Protocol):
     """A microscale model at ``points`` quadrature points (plain numpy, kPa)."""
 

@@ -41,6 +41,9 @@ class NetworkSpec:
     parallel: str = "round_robin"
     solver: dict = dataclasses.field(default_factory=dict)
     generator: dict = dataclasses.field(default_factory=dict)
+    # the boundary term of volume averaging in the macro balance, div σ = Q (docs/model.md
+    # §3); a preset decides where the scene does not
+    boundary_term: bool = False
 
     def __post_init__(self):
         require_int("network.count", self.count)
@@ -50,6 +53,8 @@ class NetworkSpec:
 
         require_choice("network.placement", self.placement, PLACEMENTS)
         require_choice("network.parallel", self.parallel, PARALLEL)
+        if not isinstance(self.boundary_term, bool):
+            raise SceneError(f"network.boundary_term must be true or false, got {self.boundary_term!r}")
         if not isinstance(self.solver, dict) or not isinstance(self.generator, dict):
             raise SceneError("network.solver and network.generator must be tables")
 
@@ -154,4 +159,5 @@ def network_material(scene, domain, service=None):
 
     library = cached_library(scene.model, scene.network, domain.comm)
     return NetworkStress(domain, library, scene.fibers, scene.material, SolverOptions(**scene.network.solver),
-                         seed=scene.network.placement_seed, placement=scene.network.placement, service=service)
+                         seed=scene.network.placement_seed, placement=scene.network.placement, service=service,
+                         boundary_term=scene.network.boundary_term)

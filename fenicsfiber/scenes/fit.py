@@ -45,29 +45,37 @@ def _curve(scene, comm):
 WEIGHTINGS = ("relative", "absolute")
 
 
-def _weights(scene, weighting: str, max_strain: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _weights(scene, weighting: str, max_strain: float | None,
+             min_strain: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(target strains, target stresses (Pa), the misfit's weight at each) for a shear
-    scene; SceneError naming the option that is out of range."""
+    scene, the target points from ``min_strain`` to ``max_strain`` used; SceneError naming
+    the option that is out of range."""
     if weighting not in WEIGHTINGS:
         raise SceneError(f"fit: weighting must be one of {WEIGHTINGS}, got {weighting!r}")
     gamma_t, tau_t = np.array(SHEAR_TARGET).T
     if max_strain is not None and not (gamma_t.min() <= max_strain):
         raise SceneError(f"fit: max_strain must be >= {gamma_t.min()} (the first target strain), got {max_strain}")
+    if min_strain is not None and not (min_strain <= gamma_t.max()):
+        raise SceneError(f"fit: min_strain must be <= {gamma_t.max()} (the last target strain), got {min_strain}")
+    if min_strain is not None and max_strain is not None and not min_strain <= max_strain:
+        raise SceneError(f"fit: min_strain ({min_strain}) must be <= max_strain ({max_strain})")
     if scene.loading.max_shear_strain < gamma_t.max() - 1e-12:
         raise SceneError(f"fit: loading.max_shear_strain must reach {gamma_t.max()}")
-    used = gamma_t <= (gamma_t.max() if max_strain is None else max_strain) + 1e-12
+    used = ((gamma_t <= (gamma_t.max() if max_strain is None else max_strain) + 1e-12)
+            & (gamma_t >= (gamma_t.min() if min_strain is None else min_strain) - 1e-12))
     return gamma_t, tau_t, np.where(used, 1.0 / tau_t**2 if weighting == "relative" else 1.0, 0.0)
 
 
 def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD, weighting: str = "relative",
-                        max_strain: float | None = None) -> dict:
-    """Ef·Af (nN) of ``scene`` fitted to the target points up to ``max_strain`` (default
-    all, γ ≤ 0.5) with the given ``weighting``; the whole curve is reported."""
+                        max_strain: float | None = None, min_strain: float | None = None) -> dict:
+    """Ef·Af (nN) of ``scene`` fitted to the target points from ``min_strain`` to
+    ``max_strain`` (default all, 0.1 ≤ γ ≤ 0.5) with the given ``weighting``; the whole curve
+    is reported."""
     if scene.fibers is None or not isinstance(scene.loading, SimpleShearLoading):
         raise SceneError("fit needs a fiber model (growth/delaunay) with loading.type = 'simple_shear'")
     if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
         raise SceneError(f"fit: draws must be an integer >= 1, got {draws!r}")
-    gamma_t, tau_t, w = _weights(scene, weighting, max_strain)
+    gamma_t, tau_t, w = _weights(scene, weighting, max_strain, min_strain)
     best = lambda s, m: float(np.sum(w * s * (tau_t - m)) / np.sum(w * s * s))
     values, parts = [], []
     for draw in range(draws):
@@ -89,7 +97,7 @@ def fit_fiber_stiffness(scene, draws: int = 3, comm=MPI.COMM_WORLD, weighting: s
 
 
 def fit_plugin_parameter(scene, parameter: str | None, comm=MPI.COMM_WORLD, weighting: str = "relative",
-                         max_strain: float | None = None) -> dict:
+                         max_strain: float | None = None, min_strain: float | None = None) -> dict:
     """``microscale.parameters[parameter]`` of a plug-in shear scene fitted to the target
     points up to ``max_strain`` (as ``fit_fiber_stiffness``), by Brent's search on its
     logarithm, bracketed from the scene's value (> 0) by ×/÷ e^0.5 and widened downhill
@@ -105,7 +113,7 @@ def fit_plugin_parameter(scene, parameter: str | None, comm=MPI.COMM_WORLD, weig
     if isinstance(start, bool) or not isinstance(start, (int, float)) or not start > 0:
         raise SceneError(f"fit: microscale.parameters.{parameter} (the search's start) must be a number > 0, "
                          f"got {start!r}")
-    gamma_t, tau_t, w = _weights(scene, weighting, max_strain)
+    gamma_t, tau_t, w = _weights(scene, weighting, max_strain, min_strain)
     trials = []
 
     def misfit(log_value: float) -> float:
@@ -144,6 +152,7 @@ def _finish(scene, result: dict, g, tau, w, weighting: str, comm, summary: str) 
     relative = (fitted - tau_t) / tau_t
     result.update({
         "weighting": weighting, "fitted_up_to_strain": float(gamma_t[w > 0].max()),
+        "fitted_from_strain": float(gamma_t[w > 0].min()),
         "target_strain": gamma_t.tolist(), "target_stress_Pa": tau_t.tolist(),
         "fitted_stress_Pa": fitted.tolist(), "relative_error": relative.tolist(),
         "max_relative_error": float(np.abs(relative).max()),

@@ -7,6 +7,7 @@
     [microscale]
     model = "my_model.py:make_model"   # a Python file (relative to the scene file's folder)
                                        # and the callable in it that builds the model
+    boundary_term = false              # the model's Q in the balance, div σ = Q (optional)
     [microscale.parameters]            # keyword arguments of that callable (optional)
     G = 0.01                           # kPa
 
@@ -60,6 +61,8 @@ class MicroscaleSpec:
     parameters: dict = dataclasses.field(default_factory=dict)
     #: module name -> sha256 of its file, for the plug-in's own modules it reaches (above)
     imports: dict = dataclasses.field(default_factory=dict)
+    #: the balance div σ = Q with the Q the model's reports carry (docs/model.md §3)
+    boundary_term: bool = False
 
     @property
     def callable_name(self) -> str:
@@ -99,9 +102,13 @@ def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpe
     section = raw.get("microscale")
     if not isinstance(section, dict):
         raise SceneError("missing section [microscale] (model = \"file.py:callable\") for model 'microscale'")
-    unknown = set(section) - {"model", "parameters"}
+    unknown = set(section) - {"model", "parameters", "boundary_term"}
     if unknown:
-        raise SceneError(f"microscale: unknown key(s) {sorted(unknown)}; allowed: ['model', 'parameters']")
+        raise SceneError(f"microscale: unknown key(s) {sorted(unknown)}; allowed: ['boundary_term', 'model', "
+                         "'parameters']")
+    boundary_term = section.get("boundary_term", False)
+    if not isinstance(boundary_term, bool):
+        raise SceneError(f"microscale.boundary_term must be true or false, got {boundary_term!r}")
     named, parameters = section.get("model"), section.get("parameters", {})
     if not isinstance(named, str) or named.count(":") != 1 or not all(named.split(":")):
         raise SceneError(f"microscale.model must be \"file.py:callable\" (a Python file relative to the scene "
@@ -134,7 +141,7 @@ def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpe
     except ValueError:  # a callable without a signature (a builtin): nothing to check
         pass
     return MicroscaleSpec(model=named, path=str(path), source_digest=digest, parameters=dict(parameters),
-                          imports=_local_imports(module))
+                          imports=_local_imports(module), boundary_term=boundary_term)
 
 
 def _module(path: Path, source: bytes, digest: str) -> types.ModuleType:
@@ -229,4 +236,5 @@ def microscale_material(scene, domain):
     from fenicsfiber.coupling import gauss_points, plug_in
 
     points = gauss_points(domain)
-    return plug_in(domain, scene.microscale.build(points), matrix=scene.material, points=points)
+    return plug_in(domain, scene.microscale.build(points), matrix=scene.material, points=points,
+                   boundary_term=scene.microscale.boundary_term)

@@ -33,10 +33,12 @@ MAP_THICKNESSES = (10.0, 30.0, 50.0)
 FORCE_KEYS = ("tension_fraction", "compression_fraction", "force_mean", "force_sd", "force_max", "force_min")
 
 
-def write_report(scenes, thicknesses=None, movies: bool = False, choices=(), comm=MPI.COMM_WORLD) -> Path:
+def write_report(scenes, thicknesses=None, movies: bool = False, choices=(), boundary_term=None,
+                 comm=MPI.COMM_WORLD) -> Path:
     """Write the report of ``scenes`` (traction and shear) from their saved runs; returns
     the page's path.  ``choices``: JSON files of ``benchmarks/modelling_choices.py`` for the
-    "where we differ" section."""
+    "where we differ" section; ``boundary_term``: the JSON of ``benchmarks/boundary_term.py``,
+    whose rows with and without the term join the comparison section."""
     traction = [s for s in scenes if isinstance(s.loading, FocalAdhesionLoading)]
     shear = [s for s in scenes if not isinstance(s.loading, FocalAdhesionLoading)]
     if not traction:
@@ -45,10 +47,23 @@ def write_report(scenes, thicknesses=None, movies: bool = False, choices=(), com
     runs = [(scene, hs, saved_runs(scene, hs, comm)) for scene, hs in plan]  # every run checked first
     curves = on_rank0(comm, _shear_curves, shear)
     studies = on_rank0(comm, _choice_studies, choices)
+    term_study = on_rank0(comm, _boundary_term_study, boundary_term)
     page = traction[0].output_dir / "report" / "index.html"
     with RunFolder(page.parent, comm) as out:
-        on_rank0(comm, lambda: _Page(out, runs, curves, movies, studies).write())
+        on_rank0(comm, lambda: _Page(out, runs, curves, movies, studies, term_study).write())
     return page
+
+
+def _boundary_term_study(path) -> list[dict] | None:
+    if path is None:
+        return None
+    try:
+        rows = json.loads(Path(path).read_text())["comparison"]
+        for row in rows:
+            row["model"], row["thickness_um"], row["boundary_term"], row["u_fa_um"]  # noqa: B018
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise SceneError(f"--boundary-term {path}: not a boundary_term.py result with its comparison ({err})") from None
+    return rows
 
 
 def _choice_studies(paths) -> list[dict]:
@@ -91,8 +106,10 @@ def _shear_curves(scenes) -> dict:
 class _Page:
     """Builds the figures and the HTML, in the paper's order (rank 0)."""
 
-    def __init__(self, out: Path, runs, shear_curves: dict, movies: bool, studies: list[dict]):
+    def __init__(self, out: Path, runs, shear_curves: dict, movies: bool, studies: list[dict],
+                 term_study: list[dict] | None = None):
         self.out, self.runs, self.shear_curves, self.movies, self.studies = out, runs, shear_curves, movies, studies
+        self.term_study = term_study
         self.summary = summarise(runs)
         self.parts: list[str] = []
         first = runs[0][0]
@@ -191,7 +208,16 @@ class _Page:
                       f"<pre>{html.escape(comparison_table(self.summary))}</pre>",
                       "<h3>Where we differ from Table 2</h3>",
                       self._table(["scene", "h µm", "u_FA µm", "paper", "relative", "within paper SD",
-                                   "σ1_FA Pa", "paper", "relative"], rows))
+                                   "σ1_FA Pa", "paper", "relative"], rows), *self._boundary_term_rows())
+
+    def _boundary_term_rows(self) -> list[str]:
+        """The fiber demos with and without the boundary term of equation (5), beside the paper."""
+        if self.term_study is None:
+            return []
+        from fenicsfiber.analysis.boundary_term import STUDY_COLUMNS, study_table
+
+        return ["<h3>With and without the boundary term of equation (5) (benchmarks/boundary_term.py, "
+                "default preset)</h3>", self._table(STUDY_COLUMNS, study_table(self.term_study))]
 
     def _maps(self) -> None:
         panels = self._maps_of(lambda scene: True)
@@ -303,9 +329,14 @@ class _Page:
                       f"<p>Paper ū_FA {ref[0] if ref else '–'} µm; ours (baseline) {base:.3f} µm: reaching the "
                       f"paper needs a change of {gap:+.1%}.</p>" if gap is not None else "",
                       self._table(["choice", "Ef·Af nN", "u_FA µm", "change", "explains the gap?"], rows)]
-            if estimate:
-                parts.append(f"<p>Neglected boundary-correction term of volume averaging, relative to div σ: of "
-                             f"the order of ‖∇u‖, {estimate['grad_u_fa_mean']:.2f} (mean over the FA cells), "
+            if "q_ratio_fa_mean" in estimate:
+                parts.append(f"<p>The boundary term of volume averaging (equation (5)), measured in the run with "
+                             f"it: ‖Q‖/‖div σ‖ {estimate['q_ratio_fa_mean']:.3g} over the FA cells' Gauss points "
+                             f"(mean), {estimate['q_ratio_fa_max']:.3g} at most; ‖∇u‖ there "
+                             f"{estimate['grad_u_fa_mean']:.2f} (mean).</p>")
+            elif estimate:
+                parts.append(f"<p>The boundary term of volume averaging was not run; ‖∇u‖, the order of its "
+                             f"ratio to div σ, is {estimate['grad_u_fa_mean']:.2f} over the FA cells (mean), "
                              f"{estimate['grad_u_max']:.2f} at most.</p>")
         self._section("Where we differ: modelling choices", *parts)
 

@@ -90,7 +90,9 @@ PRESETS = {
                 "network.solver.stress_rtol": {"growth": 1e-4},
                 "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local",
                                     "microscale": "local"},
-                "network.solver.start": {"delaunay": "second_iterate", "growth": "second_iterate"}},
+                "network.solver.start": {"delaunay": "second_iterate", "growth": "second_iterate"},
+                "network.boundary_term": {"delaunay": False, "growth": False},
+                "microscale.boundary_term": {"microscale": False}},
     # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
     # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55, "microscale": 55},
@@ -98,7 +100,10 @@ PRESETS = {
               "network.solver.stress_rtol": {"growth": 1e-6},
               "geometry.layout": {"continuum": "tensor", "delaunay": "tensor", "growth": "tensor",
                                   "microscale": "tensor"},
-              "network.solver.start": {"delaunay": "committed", "growth": "committed"}},
+              "network.solver.start": {"delaunay": "committed", "growth": "committed"},
+              # the paper's system: its equation (5) with the boundary term (docs/model.md §3)
+              "network.boundary_term": {"delaunay": True, "growth": True},
+              "microscale.boundary_term": {"microscale": True}},
 }
 #: Where a preset's numbers land in a resolved scene (dotted paths): what two runs of one
 #: scene under two presets may differ in (benchmarks/preset_comparison.py checks it).

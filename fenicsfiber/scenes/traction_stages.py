@@ -145,6 +145,10 @@ def measure(scene, gel, problem, sampler, microstructure, tracked) -> TractionRe
             results.networks = tracked.gathered()
         if problem.supplied_at_points:  # networks or a plug-in
             metrics.update(problem.material.solver_summary())
+            if nodal is not None:  # the boundary term's size, where the balance has one
+                from fenicsfiber.analysis.boundary_term import boundary_term_metrics
+
+                metrics.update(boundary_term_metrics(gel, problem, nodal))
         results.maps = cell_maps(gel, problem.u, None if gauss is None else sampler.cell_average(gauss), *micro)
     if outputs.metrics or outputs.pictures:
         results.profile = top_surface_profile(gel, problem.u)

@@ -1,0 +1,112 @@
+"""The boundary term of volume averaging (the paper's equation (5), docs/model.md §3):
+what it changes in the traction comparison, what it costs, and how it scales with the RVE.
+
+    NUMBA_NUM_THREADS=1 .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/boundary_term.py \
+        [--part comparison|rve|all] [--models growth delaunay] [--thickness 10 30 50 200]
+
+- comparison: both fiber demos at each thickness under the default preset, the term off
+  then on, one right after the other (the wall-time ratio is side by side): ū_FA, σ1_FA
+  (nodal), the |u| ≥ 0.9 µm depth, Δα, Newton and network iterations, ‖Q‖/‖div σ‖ over the
+  FA cells, each beside the paper's Table 2, and the growth/Delaunay ratio of ū_FA.
+- rve: the term on at h = 10 µm with the fiber radius ×0.5, ×1 and ×2 (the RVE side
+  a = sqrt(L̂ A_f / φ) ×0.5 / ×2), Ef·Af refitted to the shear target each time
+  (``fenicsfiber.scenes.fit``, 3 library draws), as the paper fitted: with the term, a
+  enters the balance (Q ∝ 1/a at a fitted stress).
+
+Writes benchmarks/boundary_term.json (a part's rows replace that part's; the others are
+kept) and prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+from fenicsfiber.analysis.boundary_term import STUDY_COLUMNS, study_row, study_table
+from fenicsfiber.io.tables import format_table
+from fenicsfiber.scenes import load_scene
+from fenicsfiber.scenes.fit import fit_fiber_stiffness
+from fenicsfiber.scenes.runner import run_traction
+
+REPO = Path(__file__).resolve().parents[1]
+WORK = Path("/tmp/fenicsfiber-benchmark/boundary_term")
+OUT = REPO / "benchmarks" / "boundary_term.json"
+QUIET = {"output.xdmf": False, "output.pictures": False, "output.checkpoint_every": 0,
+         "output.directory": str(WORK)}
+RADII = (0.025, 0.05, 0.1)  # µm: the demos' 0.05 ×0.5, ×1, ×2
+
+
+def run(model: str, thickness: float, term: bool, name: str, comm, **overrides) -> dict:
+    scene = load_scene(REPO / "demos" / f"{model}_traction.toml",
+                       {**QUIET, "geometry.thickness": thickness, "network.boundary_term": term, "name": name,
+                        **overrides})
+    return study_row(model, thickness, term, run_traction(scene, comm, progress=False))
+
+
+def comparison(models, thicknesses, comm) -> list[dict]:
+    rows = []
+    for model in models:
+        for h in thicknesses:
+            for term in (False, True):
+                rows.append(run(model, h, term, f"bt_{model}_{'on' if term else 'off'}", comm))
+                if comm.rank == 0:
+                    print(f"  {model} h={h:g} term {'on' if term else 'off'}: u_FA {rows[-1]['u_fa_um']:.4f} um, "
+                          f"{rows[-1]['wall_s']:.0f} s", flush=True)
+    return rows
+
+
+def rve(models, comm) -> list[dict]:
+    rows = []
+    for model in models:
+        for radius in RADII:
+            shear = load_scene(REPO / "demos" / f"{model}_shear.toml", {**QUIET, "fibers.fiber_radius": radius})
+            EfAf = fit_fiber_stiffness(shear, 3, comm)["EfAf_nN"]
+            row = run(model, 10.0, True, f"rve_{model}_{radius:g}", comm, **{"fibers.fiber_radius": radius,
+                                                                          "fibers.EfAf": EfAf})
+            rows.append({**row, "fiber_radius_um": radius, "EfAf_nN": EfAf})
+            if comm.rank == 0:
+                print(f"  {model} radius {radius:g}: Ef·Af {EfAf:.4g} nN, u_FA {row['u_fa_um']:.4f} um, "
+                      f"Q/div σ {row['q_ratio_mean']:.3g}", flush=True)
+    return rows
+
+
+def print_tables(data: dict) -> None:
+    if data.get("comparison"):
+        print(format_table(STUDY_COLUMNS, study_table(data["comparison"])))
+    rows = data.get("rve", [])
+    if rows:
+        print(format_table(["model", "r_f µm", "Ef·Af nN", "ū_FA µm", "σ1_FA Pa", "Q/divσ mean", "max",
+                            "‖Q‖ kPa/µm"],
+                           [[r["model"], r["fiber_radius_um"], r["EfAf_nN"], r["u_fa_um"], r["s1_fa_Pa"],
+                             r["q_ratio_mean"], r["q_ratio_max"], r["q_mean_kPa_per_um"]] for r in rows]))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--part", choices=["comparison", "rve", "all"], default="all")
+    parser.add_argument("--models", nargs="+", choices=["growth", "delaunay"], default=["delaunay", "growth"])
+    parser.add_argument("--thickness", nargs="+", type=float, default=[10.0, 30.0, 50.0, 200.0])
+    parser.add_argument("--table", action="store_true", help="print the saved tables and run nothing")
+    args = parser.parse_args()
+    comm = MPI.COMM_WORLD
+    data = json.loads(OUT.read_text()) if OUT.exists() else {}
+    if not args.table:
+        started = time.perf_counter()
+        if args.part in ("comparison", "all"):
+            data["comparison"] = comparison(args.models, args.thickness, comm)
+        if args.part in ("rve", "all"):
+            data["rve"] = rve(args.models, comm)
+        data.update({"preset": "default", "ranks": comm.size, "wall_s": time.perf_counter() - started})
+        if comm.rank == 0:
+            OUT.write_text(json.dumps(data, indent=1) + "\n")
+            print(f"wrote {OUT}")
+    if comm.rank == 0:
+        print_tables(data)
+
+
+if __name__ == "__main__":
+    main()

@@ -8,6 +8,7 @@ what it changes in the traction comparison, what it costs, and how it scales wit
   then on, one right after the other (the wall-time ratio is side by side): ū_FA, σ1_FA
   (nodal), the |u| ≥ 0.9 µm depth, Δα, Newton and network iterations, ‖Q‖/‖div σ‖ over the
   FA cells, each beside the paper's Table 2, and the growth/Delaunay ratio of ū_FA.
+- cost: the term's own cost, apart from the Newton paths it changes (``cost``), serial;
 - rve: the term on at h = 10 µm with the fiber radius ×0.5, ×1 and ×2 (the RVE side
   a = sqrt(L̂ A_f / φ) ×0.5 / ×2), Ef·Af refitted to the shear target each time
   (``fenicsfiber.scenes.fit``, 3 library draws), as the paper fitted: with the term, a
@@ -74,9 +75,65 @@ def rve(models, comm) -> list[dict]:
     return rows
 
 
+def cost(comm, repeats: int = 3) -> list[dict]:
+    """The term's own cost, apart from the Newton paths it changes: (1) the network solves of
+    one load step's F at 400 Gauss points of each fiber model, with and without the face
+    forces and Q, alternating; (2) one residual and Jacobian assembly of the h = 10 µm
+    Delaunay gel with and without the term's forms (the networks evaluated once, outside)."""
+    import numpy as np
+    from dolfinx.fem import petsc as fem_petsc
+
+    from fenicsfiber.networks.model import NetworkModel, SolverOptions
+    from fenicsfiber.scenes.fiber_model import cached_library, network_material
+    from fenicsfiber.mesh.gel import build_gel_mesh
+    from fenicsfiber.problem import HyperelasticProblem
+    from fenicsfiber.problem.loads import gel_traction
+
+    rows = []
+    rng = np.random.default_rng(0)
+    F = np.eye(3) + 0.15 * rng.standard_normal((400, 3, 3)) / 3
+    for model in ("delaunay", "growth"):
+        scene = load_scene(REPO / "demos" / f"{model}_traction.toml", QUIET)
+        library = cached_library(model, scene.network, comm)
+        options = SolverOptions(**scene.network.solver)
+        times = {False: [], True: []}
+        for _ in range(repeats):
+            for term in (False, True):
+                solver = NetworkModel(library, scene.fibers, np.arange(400) % len(library.networks), options, term)
+                started = time.perf_counter()
+                solver.solve(F, tangent=True, raise_on_failure=False)
+                times[term].append(time.perf_counter() - started)
+        rows.append({"part": f"{model}: 400 network solves with the tangent", "off_s": min(times[False]),
+                     "on_s": min(times[True])})
+    scene = load_scene(REPO / "demos" / "delaunay_traction.toml", QUIET)
+    gel = build_gel_mesh(scene.geometry, comm)
+    times = {}
+    for term in (False, True):
+        material = network_material(load_scene(REPO / "demos" / "delaunay_traction.toml",
+                                               {**QUIET, "network.boundary_term": term}), gel.mesh)
+        problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, scene.loading.total_force))
+        problem.u.interpolate(lambda X: np.vstack([-0.02 * X[1], 0.01 * X[0], 0 * X[0]]))
+        material.update()
+        best = np.inf
+        for _ in range(repeats):
+            started = time.perf_counter()
+            problem.internal_force()
+            A = fem_petsc.assemble_matrix(problem.jacobian_form)
+            A.assemble()
+            best = min(best, time.perf_counter() - started)
+        times[term] = best
+        problem.destroy()
+    rows.append({"part": "residual + Jacobian assembly, Delaunay gel h = 10 µm", "off_s": times[False],
+                 "on_s": times[True]})
+    return rows
+
+
 def print_tables(data: dict) -> None:
     if data.get("comparison"):
         print(format_table(STUDY_COLUMNS, study_table(data["comparison"])))
+    if data.get("cost"):
+        print(format_table(["part", "term off s", "term on s", "on / off"],
+                           [[r["part"], r["off_s"], r["on_s"], r["on_s"] / r["off_s"]] for r in data["cost"]]))
     rows = data.get("rve", [])
     if rows:
         print(format_table(["model", "r_f µm", "Ef·Af nN", "ū_FA µm", "σ1_FA Pa", "Q/divσ mean", "max",
@@ -87,7 +144,7 @@ def print_tables(data: dict) -> None:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["comparison", "rve", "all"], default="all")
+    parser.add_argument("--part", choices=["comparison", "rve", "cost", "all"], default="all")
     parser.add_argument("--models", nargs="+", choices=["growth", "delaunay"], default=["delaunay", "growth"])
     parser.add_argument("--thickness", nargs="+", type=float, default=[10.0, 30.0, 50.0, 200.0])
     parser.add_argument("--table", action="store_true", help="print the saved tables and run nothing")
@@ -100,6 +157,8 @@ def main():
             data["comparison"] = comparison(args.models, args.thickness, comm)
         if args.part in ("rve", "all"):
             data["rve"] = rve(args.models, comm)
+        if args.part in ("cost", "all"):
+            data["cost"] = cost(comm)
         data.update({"preset": "default", "ranks": comm.size, "wall_s": time.perf_counter() - started})
         if comm.rank == 0:
             OUT.write_text(json.dumps(data, indent=1) + "\n")

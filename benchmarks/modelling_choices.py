@@ -47,7 +47,7 @@ QUIET = {"output.xdmf": False, "output.pictures": False, "output.checkpoint_ever
 
 def choices(model: str) -> list[tuple[str, dict, dict, dict | None]]:
     """(choice, overrides of both scenes, of the traction scene only, fit options or None: no refit)."""
-    rows = [("baseline (relative fit, γ 0.1-0.5; matrix full; library 50)", {}, {}, {}),
+    rows = [("baseline (relative fit, γ 0.1-0.5; matrix full; library 50; div σ = 0)", {}, {}, {}),
             ("fit: absolute misfit", {}, {}, {"weighting": "absolute"}),
             ("fit: only γ <= 0.3", {}, {}, {"max_strain": 0.3}),
             ("fit: only γ <= 0.2", {}, {}, {"max_strain": 0.2}),
@@ -86,8 +86,9 @@ def main():
     parser.add_argument("--draws", type=int, default=3)
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
+    # the baseline solves div σ = 0 (the paper preset's boundary term off): the term is a row
     mesh = {"preset": "paper", "geometry.fine_size": args.fine_size, "geometry.coarse_size": args.coarse_size,
-            "loading.steps": args.steps, "geometry.thickness": 10.0}
+            "loading.steps": args.steps, "geometry.thickness": 10.0, "network.boundary_term": False}
     rows, fitted = [], {}
     for choice, both, traction_only, fit in choices(args.model):
         start = time.perf_counter()

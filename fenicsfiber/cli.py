@@ -36,7 +36,9 @@ ranks: a fiber traction scene gives the same numbers on any rank count (the macr
 """
 
 
-def _overrides(pairs):
+def parse_overrides(pairs):
+    """``--set KEY=VALUE`` pairs as the dotted-key overrides ``load_scene`` takes, each
+    value read as TOML (as in a scene file), else kept as the bare text."""
     out = {}
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
@@ -121,9 +123,9 @@ def _run(args) -> None:
     from fenicsfiber.scenes import load_scene
 
     if args.command in ("compare", "fit", "report"):
-        scenes = [load_scene(path, _overrides(args.set)) for path in args.scenes]
+        scenes = [load_scene(path, parse_overrides(args.set)) for path in args.scenes]
     else:
-        scene = load_scene(args.scene, _overrides(args.set))
+        scene = load_scene(args.scene, parse_overrides(args.set))
     if args.command == "compare":
         from fenicsfiber.scenes.comparison import run_comparison
 
@@ -257,7 +259,7 @@ def _networks(args) -> int:
 
             print(f"network kernels compiled into {compile_kernels()}")
         elif args.action == "generate":
-            print(generate_library(args.type, args.count, args.seed, args.output, **_overrides(args.set)))
+            print(generate_library(args.type, args.count, args.seed, args.output, **parse_overrides(args.set)))
         else:
             stats, meta = library_statistics(args.library)
             print(f"{args.library}: {meta['count']} {meta['generator']} networks, seed {meta['seed']}, "

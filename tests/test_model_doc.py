@@ -5,13 +5,14 @@ import re
 
 from conftest import REPO
 
-SOURCES = [*(REPO / "fenicsfiber").rglob("*.py"), *(REPO / "demos").glob("*"), *(REPO / "docs").glob("*.md"),
-           REPO / "README.md"]
+SOURCES = [*(REPO / "fenicsfiber").rglob("*.py"), *(REPO / "demos").glob("*"), *(REPO / "docs").rglob("*.md"),
+           *(REPO / "docs").rglob("*.py"), *(REPO / "benchmarks").glob("*.py"), REPO / "README.md"]
+SOURCES = [path for path in SOURCES if "_build" not in path.parts]
 
 
 def test_every_cited_section_of_the_model_exists():
     headings = set(re.findall(r"^## (§\d+)", (REPO / "docs" / "model.md").read_text(), re.MULTILINE))
-    assert headings == {f"§{n}" for n in range(1, 6)}
+    assert headings == {f"§{n}" for n in range(1, 7)}
     cited = set()
     for path in SOURCES:
         if path.is_file():

@@ -5,7 +5,7 @@ count, bit for bit.
 With the mesh partitioned (``"partition"``) each rank assembles its cells and
 solves their networks, and a 2-rank run sums the macro residual in another order than a
 1-rank run: round-off that the floppy growth networks amplify, through their non-unique
-equilibria, to ~1e-5 in ū_FA (README, "Deterministic micro states").  Here rank 0 solves
+equilibria, to ~1e-5 in ū_FA (docs/studies/deterministic_parallel.md).  Here rank 0 solves
 the macro problem exactly as a 1-rank run does, on the whole mesh, and only the network
 solves, which are independent point by point, run everywhere: Gauss point p (rank 0's
 numbering, that of a 1-rank run) is solved by rank p mod size, from its own state, with

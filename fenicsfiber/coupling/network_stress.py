@@ -93,15 +93,10 @@ class NetworkStress(RestartableMicroscaleStress):
     def _accepted(self, report) -> None:
         from fenicsfiber.networks.kernel import MAX_SADDLE_ESCAPES
 
-        # a network the saddle escapes could not bring to a minimum (floppy growth networks
-        # at strains ~1e-7, whose compressed fibers buckle one after the other) is left at a
-        # saddle whose tangent its neighbours' re-solved states do not follow: measured, one
-        # at strain 1.5e-7 had a tangent eigenvalue of −101 kPa where central differences of
-        # the re-solved stress give +102 (the others within 0.6–6 kPa); it made the macro
-        # tangent of the coarse gel with Ef·Af ×100 indefinite (a saddle rejected at every
-        # cut-back), while differences of the assembled residual along that mode gave +353.
-        # The saddle test reads the positive part of its tangent; Newton keeps the exact one
-        # (with the positive part there too, 1- and 2-rank ū_FA went 2.7e-11 → 1.7e-10 apart)
+        # a network the saddle escapes could not bring to a minimum is left at a saddle whose
+        # tangent its neighbours' states do not follow: the saddle test reads the positive
+        # part of its tangent, Newton the exact one (docs/studies/stability.md, "Networks
+        # left at a saddle")
         self._stuck = self._slots[report.saddle_escapes >= MAX_SADDLE_ESCAPES]
 
     def _forget_evaluation(self) -> None:

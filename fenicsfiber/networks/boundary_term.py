@@ -2,14 +2,14 @@
 term"), from the boundary forces summed face by face.  Plain numpy, no DOLFINx.
 
 The macro balance of the volume-averaged stress over an RVE of volume v whose boundary
-moves with the displacement u is div σ = Q, with
+moves with the displacement u is div σ = Q, with::
 
     Q_i = (1/v) ∮ (s_ij − σ_ij) u_k,j n_k dS.
 
 Our RVE boundary moves affinely (x_b = F X_b), so u_k,j = h_kj = (I − F⁻¹)_kj is
 constant over it and the σ part vanishes (∮ n dS = 0).  The boundary fibers carry
 s_ij dS = f_i n_j at each boundary node (the lineage's discrete form: the traction
-f the node's fibers put through the face), so
+f the node's fibers put through the face), so::
 
     J Q_i = (1/a³) Σ_m w_m S_im,   w_m = n_m · h · n_m,   n_m = F⁻ᵀ e_m / |F⁻ᵀ e_m|,
 

@@ -92,6 +92,10 @@ class MicroscaleSpec:
         return model
 
 
+#: The [microscale] keys and their defaults (None: required, or a table of the callable's).
+SECTION_KEYS = {"model": None, "boundary_term": False, "parameters": None}
+
+
 def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpec | None:
     """The scene's ``[microscale]`` (file names relative to ``base``, the scene file's
     folder), loaded and checked; None for the other models."""
@@ -102,10 +106,9 @@ def parse_microscale_section(model: str, raw: dict, base: Path) -> MicroscaleSpe
     section = raw.get("microscale")
     if not isinstance(section, dict):
         raise SceneError("missing section [microscale] (model = \"file.py:callable\") for model 'microscale'")
-    unknown = set(section) - {"model", "parameters", "boundary_term"}
+    unknown = set(section) - set(SECTION_KEYS)
     if unknown:
-        raise SceneError(f"microscale: unknown key(s) {sorted(unknown)}; allowed: ['boundary_term', 'model', "
-                         "'parameters']")
+        raise SceneError(f"microscale: unknown key(s) {sorted(unknown)}; allowed: {sorted(SECTION_KEYS)}")
     boundary_term = section.get("boundary_term", False)
     if not isinstance(boundary_term, bool):
         raise SceneError(f"microscale.boundary_term must be true or false, got {boundary_term!r}")

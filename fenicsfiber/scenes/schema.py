@@ -42,48 +42,13 @@ MODELS = {"continuum", "growth", "delaunay", "microscale"}
 #: "default" sits on the knee of benchmarks/fiber_error_vs_time.py; what it costs against
 #: "paper" (the paper's 55 equal load steps, the tight macro tolerance; ``--set
 #: preset=paper``) was measured for the continuum and Delaunay at the paper's thicknesses:
-#: at most 3e-4 in ū_FA and σ1_FA (README, "Error against run time"; docs/error_vs_run_time.md).
+#: at most 3e-4 in ū_FA and σ1_FA (docs/studies/error_vs_run_time.md).
 PRESETS = {
-    # growth too: fewer steps are cheaper although each network solve is longer (measured on
-    # the coarse growth gel, h = 5 µm, 864 networks: 1/2/5/11/55 steps 92/120/175/305/665 s,
-    # ū_FA and σ1_FA within 1.1e-5 of the 55-step answer, Δα within 8.6e-3)
-    # stress_rtol: the growth networks' stress tolerance (converged once a full Newton step
-    # would move τ by less; their force residual creeps along near-mechanisms), which
-    # decides growth's kernel time. 1e-4 halves the network iterations of 1e-6 (coarse gel,
-    # against 1e-8: ū_FA 1.1e-5, σ1_FA 9.0e-6 away; paper mesh h = 10 / 30 / 50 / 200 µm
-    # 351 / 575 / 631 / 1461 s, within 1.6e-4 of the paper preset at 10 and 30 µm). At
-    # h = 200 µm its first step's noise-limited state was a saddle in 2 of 6 runs, which the
-    # step's retry with the stress tolerance tightened ×1e-2 (NetworkStress.tighten) is for
-    # (1e-6 passed in both of its runs). The paper preset keeps 1e-6, every growth run's value.
-    # 1e-3 (with a kernel reporting the stress after the tested step) took 0.82-0.85 of the network
-    # iterations but saved only cheap ones (growth at 10-50 µm 338 against 374 s), and at
-    # 200 µm one of two runs had a step tightened (314 against 258 s): not kept
-    # (docs/error_vs_run_time.md, "The stress after the tested step")
-    #
-    # snes_rtol: growth's residual stalls on its networks' stress noise (1.4e-3 of the load
-    # scale at h = 10 µm, 6.5e-3 at 200 µm) far above 1e-4, where only the stall test ended
-    # Newton (its step test is this number × ‖u‖); 3e-3 meets the tolerance sooner: at
-    # h = 10 / 30 / 50 / 200 µm 0.69 / 0.61 / 0.81 / 0.78 of 1e-4's network iterations,
-    # ū_FA and σ1_FA within 2.1e-4 and 8.8e-4 of it (docs/error_vs_run_time.md, "Growth's macro tolerance").
-    # Delaunay (no noise) took the same 11 Newton iterations at 3e-3 and keeps 1e-4
-    #
-    # geometry.layout: "local" refines only the 24 × 5 µm region the paper names (structured,
-    # the FA's elements the tensor layout's) and grades unstructured quads outside it: 695 /
-    # 933 / 1009 / 1715 cells at h = 10 / 30 / 50 / 200 µm against 826 / 1239 / 1534 / 3776
-    # (the networks' cost is per Gauss point), the continuum's ū_FA and σ1_FA within 4.8e-4
-    #
-    # network.solver.start: "first_iterate" starts a step's later network solves from the
-    # networks' equilibrium at its first iterate (NetworkModel.rebase), which a Newton
-    # correction moves them from, not a load increment: at h = 10 µm 0.65 (growth) and 0.66
-    # (Delaunay) of the network iterations of "committed", ū_FA and σ1_FA within 1.6e-5 and
-    # 1.0e-4 (Delaunay: equal to 6 digits); "second_iterate" then starts the rest of the step
-    # from its second iterate's (a function of u from the third on): at h = 10 µm 0.86
-    # (growth) and 0.85 (Delaunay) of "first_iterate"'s network iterations, ū_FA and σ1_FA
-    # within 1.5e-5 and 1.7e-5 (Delaunay: 8e-12)
-    #
-    # microscale (a plug-in, fenicsfiber.scenes.microscale_model): measured by nobody here,
-    # it gets the continuum's numbers, the smooth case (a model with stress noise, like
-    # growth's, may need a looser snes_rtol: the scene gives it)
+    # Each number is on the knee of its error against run time; the measurements behind
+    # each (load steps, growth's stress_rtol and snes_rtol, the local layout, the network
+    # starts) are in docs/studies/error_vs_run_time.md, "Why the presets hold these numbers".
+    # A plug-in gets the continuum's numbers (a model with stress noise may need a looser
+    # snes_rtol: its scene gives it). The boundary term: docs/studies/boundary_term.md.
     "default": {"loading.steps": {"continuum": 5, "delaunay": 5, "growth": 5, "microscale": 5},
                 "solver.petsc_options.snes_rtol": {"continuum": 1e-4, "delaunay": 1e-4, "growth": 3e-3,
                                                    "microscale": 1e-4},
@@ -91,10 +56,12 @@ PRESETS = {
                 "geometry.layout": {"continuum": "local", "delaunay": "local", "growth": "local",
                                     "microscale": "local"},
                 "network.solver.start": {"delaunay": "second_iterate", "growth": "second_iterate"},
-                "network.boundary_term": {"delaunay": False, "growth": False},
-                "microscale.boundary_term": {"microscale": False}},
-    # snes_rtol: not given for the continuum and Delaunay, the problem's own 1e-10; growth's
-    # 1e-4, the value its paper references ran at (10^-10 is far below its stress noise)
+                # the paper's balance, div σ = Q: it moves ū_FA by up to 0.8 % (growth, 200 µm),
+                # more than the rest of this preset's error, for 5-10 % more time
+                "network.boundary_term": {"delaunay": True, "growth": True},
+                "microscale.boundary_term": {"microscale": True}},
+    # the paper's 55 equal steps and the problem's own 1e-10 (growth 1e-4, far above its
+    # networks' stress noise), the tensor layout and committed starts of every earlier run
     "paper": {"loading.steps": {"continuum": 55, "delaunay": 55, "growth": 55, "microscale": 55},
               "solver.petsc_options.snes_rtol": {"growth": 1e-4},
               "network.solver.stress_rtol": {"growth": 1e-6},
@@ -112,6 +79,11 @@ LOADINGS = {"focal_adhesion", "simple_shear"}
 #: Fields without a default, per section (with every parameter of the material type).
 REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},
             "loading": {"focal_adhesion": ("total_force",), "simple_shear": ("max_shear_strain",)}}
+#: A scene's top-level keys: its values and its sections (tables).
+TOP_LEVEL = ("name", "model", "preset", "geometry", "material", "loading", "solver", "output", "sweep", "fibers",
+             "network", "microscale")
+#: The [solver] keys (``_solver``) and their defaults (None: per model, or a table).
+SOLVER_KEYS = {"volumetric_integration": None, "reject_saddles": True, "petsc_options": None}
 #: A scene name is a folder name under output.directory: no path separators, no "..".
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -253,7 +225,7 @@ DEFAULT_VOLUMETRIC_INTEGRATION = {"continuum": "reduced", "growth": "full", "del
 
 
 def _solver(values: dict, model: str, material) -> dict:
-    allowed = {"volumetric_integration", "reject_saddles", "petsc_options"}
+    allowed = set(SOLVER_KEYS)
     unknown = set(values) - allowed
     if unknown:
         raise SceneError(f"solver: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
@@ -286,11 +258,9 @@ def parse_scene(raw: dict, overrides: dict | None = None, base: str | Path = "."
             raise SceneError(f"cannot set {dotted!r}: {blocked} is a value, not a table")
         table[leaf] = value
 
-    top_allowed = {"name", "model", "geometry", "material", "loading", "solver", "output", "sweep",
-                   "fibers", "network", "microscale", "preset"}
-    unknown = set(raw) - top_allowed
+    unknown = set(raw) - set(TOP_LEVEL)
     if unknown:
-        raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
+        raise SceneError(f"unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(TOP_LEVEL)}")
     if not isinstance(raw.get("name"), str) or not NAME.fullmatch(raw["name"]):
         raise SceneError(f"name must be a folder name (letters, digits, '_', '.', '-', not starting with '.' "
                          f"or '-'; it names the result folder under output.directory), got {raw.get('name')!r}")

@@ -23,6 +23,7 @@ COPY demos demos
 COPY tests tests
 COPY benchmarks benchmarks
 COPY meshes meshes
+COPY docs docs
 RUN bash scripts/setup-env.sh
 
 # one numba thread per MPI rank; caches inside the image, warmed below, so that the

@@ -61,7 +61,7 @@ FULL_POINTS = 8
 
 #: A study row's fields and the metrics they are read from
 STUDY_FIELDS = {"u_fa_um": "fa_displacement_mean_um", "s1_fa_Pa": "fa_principal_stress_nodal_mean_Pa",
-                "depth_um": "depth_u_above_threshold_um", "delta_alpha": "delta_alpha_top_elements_to_fa_end",
+                "depth_um": "depth_u_above_threshold_um", "u_max_um": "top_displacement_max_um", "delta_alpha": "delta_alpha_top_elements_to_fa_end",
                 "newton_iterations": "newton_iterations", "network_iterations": "network_iterations",
                 "wall_s": "wall_time_s", "q_ratio_mean": "boundary_term_ratio_fa_mean",
                 "q_ratio_max": "boundary_term_ratio_fa_max", "q_mean_kPa_per_um": "boundary_term_fa_mean_kPa_per_um",
@@ -99,4 +99,23 @@ def study_table(rows: list[dict]) -> list[list]:
                       at_thickness(DELTA_ALPHA_TOP, model, h), ratio, paper_ratio, r.get("q_ratio_mean"),
                       r.get("q_ratio_max"), r["newton_iterations"], r["wall_s"],
                       r["wall_s"] / off["wall_s"] if off else None])
+    return table
+
+
+def study_saturation(rows: list[dict]) -> list[list]:
+    """u_inf and h_crit of each model with the term off and on (the fit of §4 over the
+    study's thicknesses) beside the paper's Table 3: [model, term, u_inf, paper, h_crit,
+    paper]."""
+    from fenicsfiber.analysis.paper import TABLE3
+    from fenicsfiber.analysis.thickness import fit_saturation
+
+    table = []
+    for model in sorted({r["model"] for r in rows}):
+        for term in (False, True):
+            runs = sorted((r["thickness_um"], r["u_max_um"]) for r in rows
+                          if r["model"] == model and r["boundary_term"] == term and r.get("u_max_um") is not None)
+            if len(runs) >= 2:
+                fit = fit_saturation(*map(list, zip(*runs)))
+                paper = TABLE3.get(model, (None, None))
+                table.append([model, "on" if term else "off", fit["u_inf_um"], paper[0], fit["h_crit_um"], paper[1]])
     return table

@@ -79,6 +79,8 @@ LOADINGS = {"focal_adhesion", "simple_shear"}
 #: Fields without a default, per section (with every parameter of the material type).
 REQUIRED = {"geometry": {"focal_adhesion": ("thickness",), "simple_shear": ()},
             "loading": {"focal_adhesion": ("total_force",), "simple_shear": ("max_shear_strain",)}}
+#: Sections a preset never creates: required where they apply (``[microscale]``).
+SECTIONS_NEVER_MADE = ("microscale",)
 #: A scene's top-level keys: its values and its sections (tables).
 TOP_LEVEL = ("name", "model", "preset", "geometry", "material", "loading", "solver", "output", "sweep", "fibers",
              "network", "microscale")
@@ -324,6 +326,8 @@ def _fill_in_preset(raw: dict, model: str, preset: str) -> None:
     for dotted, numbers in PRESETS[preset].items():
         if model not in numbers:
             continue
+        if dotted.partition(".")[0] not in raw and dotted.partition(".")[0] in SECTIONS_NEVER_MADE:
+            continue  # a required section stays missing, for its parser to name
         table, leaf, _ = _holding_table(raw, dotted)
         if table is not None:
             table.setdefault(leaf, numbers[model])

@@ -92,7 +92,10 @@ def test_the_traction_scene_takes_the_shear_fit_and_the_bound_needs_less_stiffne
 
 def test_the_boundary_term_of_the_affine_plugin_is_zero_and_changes_nothing(shared_tmp):
     """Every affine fiber follows F: the stress at the RVE boundary is the averaged one
-    (s = σ), so Q = 0 and the run with the term is the run without it, bit for bit."""
+    (s = σ), so Q = 0 and the run with the term is the run without it, bit for bit on one
+    rank. (On several ranks a partitioned run is not bit-reproducible even against itself:
+    two runs of one scene on 2 ranks differ in the last bits of σ1_FA and |u|max, measured;
+    there the runs agree to that round-off.)"""
     overrides = {"geometry.fine_size": 1.5, "geometry.coarse_size": 8.0, "loading.steps": 2,
                  "output.xdmf": False, "output.pictures": False, "output.directory": str(shared_tmp)}
     runs = [run_traction(load_scene(TRACTION, {**overrides, "name": f"affine_term_{term}",
@@ -103,4 +106,7 @@ def test_the_boundary_term_of_the_affine_plugin_is_zero_and_changes_nothing(shar
     assert with_term["stress_divergence_fa_mean_kPa_per_um"] > 0
     for key in ("fa_displacement_mean_um", "fa_principal_stress_nodal_mean_Pa", "top_displacement_max_um",
                 "newton_iterations", "effective_stiffness_kPa"):
-        assert with_term[key] == without[key], key
+        if MPI.COMM_WORLD.size == 1:
+            assert with_term[key] == without[key], key
+        else:
+            assert with_term[key] == pytest.approx(without[key], rel=1e-14, abs=0), key

@@ -17,6 +17,7 @@ from conftest import central_difference
 from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
+from petsc4py import PETSc
 from network_oracles import boundary_forces
 
 from fenicsfiber import jit
@@ -243,7 +244,7 @@ def test_residual_and_jacobian_match_a_ufl_twin_of_the_term():
     dx = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": FULL_DEGREE})
     twin = ufl.inner(ufl_term(network, fibers, ufl.Identity(3) + ufl.grad(u)), v) * dx
     expected = fem_petsc.assemble_vector(jit.form(twin))
-    expected.ghostUpdate(addv=1, mode=0)  # ADD, REVERSE
+    expected.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
     assert expected.norm() > 1e-3 * without.norm()  # the term is there to be compared
     with_term.axpy(-1.0, expected)
     assert with_term.norm() <= 1e-12 * expected.norm()

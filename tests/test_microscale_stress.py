@@ -14,6 +14,7 @@ import ufl
 from conftest import REPO
 from dolfinx import fem
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from fenicsfiber.coupling import MicroscaleStress, gauss_points
 from fenicsfiber.errors import ConvergenceError
@@ -169,6 +170,7 @@ class WithBoundaryTerm(demo.NumpyNeoHookean):
     for a model that answers one of the wrong shape."""
 
     c = np.array([0.3, -0.2, 0.1])  # kPa/µm
+    boundary_term = True  # its reports carry one (BoundaryTermModel)
 
     def __init__(self, points, shape=None):
         super().__init__(points)
@@ -202,7 +204,7 @@ def test_a_plugin_boundary_term_enters_the_residual_and_jacobian_as_its_ufl_twin
     dx = ufl.Measure("dx", domain=gel.mesh, metadata={"quadrature_degree": FULL_DEGREE})
     twin = ufl.inner(ufl.as_vector(WithBoundaryTerm.c) * ufl.grad(u)[0, 0], v) * dx
     expected = fem_petsc.assemble_vector(jit.form(twin))
-    expected.ghostUpdate(addv=1, mode=0)  # ADD, REVERSE
+    expected.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
     with_term.axpy(-1.0, expected)
     assert expected.norm() > 0 and with_term.norm() <= 1e-13 * expected.norm()
     mats = []
@@ -227,5 +229,20 @@ def test_a_plugin_boundary_term_of_the_wrong_shape_is_named():
                                 boundary_term=True)
     problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 0.5))
     with pytest.raises(PluginError, match=r"report.boundary_term's J Q of shape \(\d+,\), expected \(\d+, 3\)"):
+        material.update()
+    problem.destroy()
+
+
+def test_a_plugin_that_returns_a_boundary_term_without_saying_so_is_named():
+    from fenicsfiber.errors import PluginError
+
+    class Undeclared(WithBoundaryTerm):
+        boundary_term = False
+
+    gel = demo.small_gel()
+    material = MicroscaleStress(gel.mesh, Undeclared(gauss_points(gel.mesh).count), boundary_term=True)
+    problem = HyperelasticProblem(gel.mesh, material, *gel_traction(gel, 0.5))
+    problem.u.interpolate(lambda X: np.vstack([1e-3 * X[0], 0 * X[0], 0 * X[0]]))
+    with pytest.raises(PluginError, match="does not say it supplies one"):
         material.update()
     problem.destroy()

@@ -82,6 +82,8 @@ class DemoRun(SphinxDirective):
 
     def run(self):
         from fenicsfiber.cli import parse_overrides
+
+        demo_pages(self.env).add(self.env.docname)
         from fenicsfiber.io.run_folder import folder_name
         from fenicsfiber.scenes import load_scene
 
@@ -127,7 +129,19 @@ class DemoRun(SphinxDirective):
         return [intro, _table(columns, [[_number(r[c]) for c in columns] for r in rows])]
 
 
+def demo_pages(env) -> set:
+    """The pages that run demos (read again at every build: the code may have changed)."""
+    if not hasattr(env, "fenicsfiber_demo_pages"):
+        env.fenicsfiber_demo_pages = set()
+    return env.fenicsfiber_demo_pages
+
+
+def _outdated(app, env, added, changed, removed):
+    return sorted(demo_pages(env) | {"reference/scene"})
+
+
 def setup(app):
     app.add_directive("scene-reference", SceneReference)
     app.add_directive("demo-run", DemoRun)
+    app.connect("env-get-outdated", _outdated)
     return {"parallel_read_safe": False, "version": "1"}

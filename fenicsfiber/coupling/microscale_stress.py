@@ -25,7 +25,9 @@ fiber networks as the model.
 
 With ``boundary_term=True`` the residual also holds ∫ J Q · v dX and the Jacobian its
 derivative, the boundary term of volume averaging (docs/model.md §3) that the model's
-report carries (``BoundaryTermReport``; none: Q = 0), in two more quadrature functions.
+report carries (``BoundaryTermReport``), in two more quadrature functions, where the
+model says it supplies one (``BoundaryTermModel``); a model that does not has Q = 0, and
+its forms stay those without the term (the same run, bit for bit).
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ from fenicsfiber import jit
 from fenicsfiber.errors import PluginError
 from fenicsfiber.materials.lifecycle import QuadraturePointBase
 from fenicsfiber.problem.hyperelastic import FULL_DEGREE
-from fenicsfiber.problem.protocols import (BoundaryTermReport, MicroscaleModel, MicroscaleReport, PointFields,
-                                           RestartableModel)
+from fenicsfiber.problem.protocols import (BoundaryTermModel, BoundaryTermReport, MicroscaleModel, MicroscaleReport,
+                                           PointFields, RestartableModel)
 from fenicsfiber.networks.stress_measures import first_piola
 
 _log = logging.getLogger(__name__)
@@ -119,7 +121,9 @@ class MicroscaleStress(QuadraturePointBase):
             domain, basix.ufl.quadrature_element(cell, value_shape=(3, 3, 3, 3), degree=FULL_DEGREE)))
         self._slots = self._P.function_space.dofmap.list[self.cells].ravel()
         self.boundary_term = bool(boundary_term)
-        if self.boundary_term:  # J Q and d(J Q)/dF (docs/model.md §3), on the same points
+        # the model's Q enters the forms only where the model supplies one
+        self._supplied_term = self.boundary_term and isinstance(model, BoundaryTermModel) and bool(model.boundary_term)
+        if self._supplied_term:  # J Q and d(J Q)/dF (docs/model.md §3), on the same points
             self._q = fem.Function(fem.functionspace(
                 domain, basix.ufl.quadrature_element(cell, value_shape=(3,), degree=FULL_DEGREE)))
             self._dq = fem.Function(fem.functionspace(
@@ -145,7 +149,7 @@ class MicroscaleStress(QuadraturePointBase):
         residual = ufl.inner(self._P, ufl.grad(v)) * dx
         tangent = ufl.as_tensor(self._dP[i, j, k, l] * ufl.grad(du)[k, l], (i, j))
         jacobian = ufl.inner(tangent, ufl.grad(v)) * dx
-        if self.boundary_term:  # div σ = Q: + ∫ J Q · v dX (one degree, one integral)
+        if self._supplied_term:  # div σ = Q: + ∫ J Q · v dX (one degree, one integral)
             residual += ufl.inner(self._q, v) * dx
             jacobian += ufl.inner(ufl.as_vector(self._dq[i, k, l] * ufl.grad(du)[k, l], i), v) * dx
         return residual, jacobian
@@ -195,11 +199,13 @@ class MicroscaleStress(QuadraturePointBase):
         P, dP = first_piola(tau, dtau, F)
         self._P.x.array.reshape(-1, 9)[self._slots] = P.reshape(-1, 9)
         self._dP.x.array.reshape(-1, 81)[self._slots] = dP.reshape(-1, 81)
-        if self.boundary_term:
+        if self._supplied_term:
             q, dq = self._boundary_term_of(report)
             self._Q = q / np.linalg.det(F)[:, None]
             self._q.x.array.reshape(-1, 3)[self._slots] = q
             self._dq.x.array.reshape(-1, 27)[self._slots] = dq.reshape(-1, 27)
+        elif self.boundary_term:
+            self._Q = np.zeros((len(F), 3))
         self._accepted(report)
         self._seconds[2] += time.perf_counter() - started
         return True
@@ -234,7 +240,12 @@ class MicroscaleStress(QuadraturePointBase):
             if np.shape(value) != shape:
                 return (f"{type(self.model).__name__}.evaluate returned {name} of shape "
                         f"{np.shape(value)}, expected {shape} (MicroscaleModel)")
-        term = report.boundary_term if self.boundary_term and isinstance(report, BoundaryTermReport) else None
+        term = report.boundary_term if isinstance(report, BoundaryTermReport) else None
+        if term is not None and not self._supplied_term:
+            if not self.boundary_term:
+                return None  # the scene solves div σ = 0: the model's Q is not read
+            return (f"{type(self.model).__name__}.evaluate returned a boundary term, but the model does not say it "
+                    "supplies one (set boundary_term = True on it: BoundaryTermModel)")
         if term is not None:
             if not (isinstance(term, tuple) and len(term) == 2):
                 return (f"{type(self.model).__name__}.evaluate returned report.boundary_term as {_described(term)}, "

@@ -39,6 +39,9 @@ class MicroscaleModelBase:
     ``rebases_left`` is 0.  Subclasses implement ``evaluate(F) -> (τ, dτ/dF, report)``."""
 
     rebases_left = 0
+    #: whether the reports carry the boundary term (``BoundaryTermModel``): a model that
+    #: returns one sets this True
+    boundary_term = False
 
     def __init__(self, points: int):
         self._points = int(points)

@@ -74,6 +74,16 @@ class MicroscaleReport(Protocol):
 
 
 @runtime_checkable
+class BoundaryTermModel(Protocol):
+    """A microscale model that says whether its reports carry the boundary term of volume
+    averaging (``BoundaryTermReport``): only then does the problem add it, so a model
+    without one (Q = 0: s = σ everywhere) gives the run without the term bit for bit."""
+
+    #: True: the reports' ``boundary_term`` holds (J Q, d(J Q)/dF)
+    boundary_term: bool
+
+
+@runtime_checkable
 class BoundaryTermReport(MicroscaleReport, Protocol):
     """A report that carries the boundary term of volume averaging (docs/model.md §3),
     read where the scene switches the term on: ``boundary_term`` is None (the model's Q

@@ -89,3 +89,37 @@ def stop_after(monkeypatch, steps):
         return solve(problem, n, max_cutbacks, step, **kwargs)
 
     monkeypatch.setattr(runner, "solve_load_path", interrupted)
+
+
+def term_against_twin(without, with_term, twin_integrand):
+    """(‖R_with − R_without − b‖ / ‖b‖, ‖J_with − J_without − A‖ / ‖A‖, ‖b‖ / ‖R_without‖)
+    of two problems at the same u, which differ by one term, against that term assembled
+    from its UFL twin (``twin_integrand(u, v)``, integrated with the full 2×2×2 rule): b its
+    vector, A its UFL derivative."""
+    import ufl
+    from dolfinx.fem import petsc as fem_petsc
+    from petsc4py import PETSc
+
+    from fenicsfiber import jit
+    from fenicsfiber.problem.hyperelastic import FULL_DEGREE
+
+    r_without, r_with = without.internal_force(), with_term.internal_force()
+    scale = r_without.norm()
+    r_with.axpy(-1.0, r_without)
+    u = without.u
+    v, du = ufl.TestFunction(without.V), ufl.TrialFunction(without.V)
+    dx = ufl.Measure("dx", domain=without.domain, metadata={"quadrature_degree": FULL_DEGREE})
+    twin = twin_integrand(u, v) * dx
+    b = fem_petsc.assemble_vector(jit.form(twin))
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    r_with.axpy(-1.0, b)
+    mats = []
+    for p in (with_term, without):
+        A = fem_petsc.assemble_matrix(p.jacobian_form)
+        A.assemble()
+        mats.append(A)
+    twin_jacobian = fem_petsc.assemble_matrix(jit.form(ufl.derivative(twin, u, du)))
+    twin_jacobian.assemble()
+    mats[0].axpy(-1.0, mats[1])
+    mats[0].axpy(-1.0, twin_jacobian)
+    return r_with.norm() / b.norm(), mats[0].norm() / twin_jacobian.norm(), b.norm() / scale

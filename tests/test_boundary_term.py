@@ -13,7 +13,7 @@ on a small gel with interior network nodes."""
 import numpy as np
 import pytest
 import ufl
-from conftest import central_difference
+from conftest import central_difference, term_against_twin
 from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
@@ -237,27 +237,10 @@ def test_residual_and_jacobian_match_a_ufl_twin_of_the_term():
                                     parameters={"volumetric_integration": "full"}) for term in (False, True)]
     for p in problems:
         displaced(p)
-    with_term, without = (p.internal_force() for p in problems[::-1])
-    with_term.axpy(-1.0, without)
-    u, V = problems[0].u, problems[0].V
-    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
-    dx = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": FULL_DEGREE})
-    twin = ufl.inner(ufl_term(network, fibers, ufl.Identity(3) + ufl.grad(u)), v) * dx
-    expected = fem_petsc.assemble_vector(jit.form(twin))
-    expected.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    assert expected.norm() > 1e-3 * without.norm()  # the term is there to be compared
-    with_term.axpy(-1.0, expected)
-    assert with_term.norm() <= 1e-12 * expected.norm()
-    mats = []
-    for p in problems[::-1]:
-        A = fem_petsc.assemble_matrix(p.jacobian_form)
-        A.assemble()
-        mats.append(A)
-    mats[0].axpy(-1.0, mats[1])
-    twin_jacobian = fem_petsc.assemble_matrix(jit.form(ufl.derivative(twin, u, du)))
-    twin_jacobian.assemble()
-    mats[0].axpy(-1.0, twin_jacobian)
-    assert mats[0].norm() <= 1e-11 * twin_jacobian.norm()
+    residual, jacobian, size = term_against_twin(
+        *problems, lambda u, v: ufl.inner(ufl_term(network, fibers, ufl.Identity(3) + ufl.grad(u)), v))
+    assert size > 1e-3  # the term is there to be compared
+    assert residual <= 1e-12 and jacobian <= 1e-11
 
 
 def test_jacobian_is_the_central_difference_of_the_residual_on_a_small_gel():

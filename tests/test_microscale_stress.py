@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 import ufl
-from conftest import REPO
+from conftest import REPO, term_against_twin
 from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -186,37 +186,15 @@ class WithBoundaryTerm(demo.NumpyNeoHookean):
 
 
 def test_a_plugin_boundary_term_enters_the_residual_and_jacobian_as_its_ufl_twin():
-    from dolfinx.fem import petsc as fem_petsc
-
-    from fenicsfiber import jit
-    from fenicsfiber.problem.hyperelastic import FULL_DEGREE
-
     gel = demo.small_gel()
     count = gauss_points(gel.mesh).count
     problems = [HyperelasticProblem(gel.mesh, MicroscaleStress(gel.mesh, WithBoundaryTerm(count), boundary_term=term),
                                     *gel_traction(gel, 0.5)) for term in (False, True)]
     for p in problems:
         p.u.interpolate(lambda X: np.vstack([0.01 * X[1] + 1e-3 * X[0] * X[1], 2e-3 * X[0], 0 * X[0]]))
-    without, with_term = (p.internal_force() for p in problems)
-    with_term.axpy(-1.0, without)
-    u, V = problems[0].u, problems[0].V
-    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
-    dx = ufl.Measure("dx", domain=gel.mesh, metadata={"quadrature_degree": FULL_DEGREE})
-    twin = ufl.inner(ufl.as_vector(WithBoundaryTerm.c) * ufl.grad(u)[0, 0], v) * dx
-    expected = fem_petsc.assemble_vector(jit.form(twin))
-    expected.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    with_term.axpy(-1.0, expected)
-    assert expected.norm() > 0 and with_term.norm() <= 1e-13 * expected.norm()
-    mats = []
-    for p in problems[::-1]:
-        A = fem_petsc.assemble_matrix(p.jacobian_form)
-        A.assemble()
-        mats.append(A)
-    mats[0].axpy(-1.0, mats[1])
-    twin_jacobian = fem_petsc.assemble_matrix(jit.form(ufl.derivative(twin, u, du)))
-    twin_jacobian.assemble()
-    mats[0].axpy(-1.0, twin_jacobian)
-    assert twin_jacobian.norm() > 0 and mats[0].norm() <= 1e-13 * twin_jacobian.norm()
+    residual, jacobian, size = term_against_twin(
+        *problems, lambda u, v: ufl.inner(ufl.as_vector(WithBoundaryTerm.c) * ufl.grad(u)[0, 0], v))
+    assert size > 0 and residual <= 1e-13 and jacobian <= 1e-13
     for p in problems:
         p.destroy()
 

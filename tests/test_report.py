@@ -125,7 +125,9 @@ def test_the_boundary_term_study_joins_the_comparison_section(report, shared_tmp
                             "network.boundary_term": True, "geometry.thickness": 10.0})
     on = run_scene(with_term, progress=False)
     off = summary["models"]["delaunay"]["runs"][0]
-    rows = [study_row("delaunay", 10.0, False, off), study_row("delaunay", 10.0, True, on)]
+    thick = summary["models"]["delaunay"]["runs"][1]  # h = 30 µm: Table 3's fit of the "off" rows
+    rows = [study_row("delaunay", 10.0, False, off), study_row("delaunay", 10.0, True, on),
+            study_row("delaunay", 30.0, False, thick)]
     study = Path(MPI.COMM_WORLD.bcast(str(shared_tmp / "boundary_term.json")))
     if MPI.COMM_WORLD.rank == 0:
         study.write_text(json.dumps({"comparison": rows}))
@@ -136,6 +138,8 @@ def test_the_boundary_term_study_joins_the_comparison_section(report, shared_tmp
         assert "With and without the boundary term of equation (5)" in text
         assert f"<td>{on['fa_displacement_mean_um']:.3g}</td>" in text and on["boundary_term_ratio_fa_mean"] > 0
         assert f"<td>{on['wall_time_s'] / off['wall_time_s']:.3g}</td>" in text
+        # u_inf of the two thicknesses without the term: the comparison's own fit of them
+        assert f"<td>{summary['models']['delaunay']['saturation_fit']['u_inf_um']:.3g}</td>" in text
     broken = Path(MPI.COMM_WORLD.bcast(str(shared_tmp / "broken.json")))
     if MPI.COMM_WORLD.rank == 0:
         broken.write_text(json.dumps({"rows": []}))

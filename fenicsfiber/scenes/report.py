@@ -214,10 +214,14 @@ class _Page:
         """The fiber demos with and without the boundary term of equation (5), beside the paper."""
         if self.term_study is None:
             return []
-        from fenicsfiber.analysis.boundary_term import STUDY_COLUMNS, study_table
+        from fenicsfiber.analysis.boundary_term import STUDY_COLUMNS, study_saturation, study_table
 
-        return ["<h3>With and without the boundary term of equation (5) (benchmarks/boundary_term.py, "
-                "default preset)</h3>", self._table(STUDY_COLUMNS, study_table(self.term_study))]
+        parts = ["<h3>With and without the boundary term of equation (5) (benchmarks/boundary_term.py, "
+                 "default preset)</h3>", self._table(STUDY_COLUMNS, study_table(self.term_study))]
+        saturation = study_saturation(self.term_study)
+        if saturation:  # Table 3 from two thicknesses on
+            parts.append(self._table(["model", "term", "u_inf µm", "paper", "h_crit µm", "paper"], saturation))
+        return parts
 
     def _maps(self) -> None:
         panels = self._maps_of(lambda scene: True)

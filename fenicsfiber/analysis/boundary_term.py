@@ -42,7 +42,7 @@ def boundary_term_metrics(gel_mesh, problem, nodal_stress: np.ndarray) -> dict:
     if Q is None:
         return {}
     cells = fa_cells(gel_mesh)
-    q = np.linalg.norm(Q.reshape(-1, FULL_POINTS, 3)[cells], axis=-1).ravel()
+    q = np.linalg.norm(Q.reshape(-1, len(problem.material.points), 3)[cells], axis=-1).ravel()
     d = np.linalg.norm(stress_divergence(problem, nodal_stress, cells), axis=-1).ravel()
     parts = comm.gather(np.column_stack([q, d]), root=0)
     result = None
@@ -56,12 +56,10 @@ def boundary_term_metrics(gel_mesh, problem, nodal_stress: np.ndarray) -> dict:
     return comm.bcast(result, root=0)
 
 
-#: Gauss points per hexahedron at the full degree (2 × 2 × 2)
-FULL_POINTS = 8
-
 #: A study row's fields and the metrics they are read from
 STUDY_FIELDS = {"u_fa_um": "fa_displacement_mean_um", "s1_fa_Pa": "fa_principal_stress_nodal_mean_Pa",
-                "depth_um": "depth_u_above_threshold_um", "u_max_um": "top_displacement_max_um", "delta_alpha": "delta_alpha_top_elements_to_fa_end",
+                "depth_um": "depth_u_above_threshold_um", "u_max_um": "top_displacement_max_um",
+                "delta_alpha": "delta_alpha_top_elements_to_fa_end",
                 "newton_iterations": "newton_iterations", "network_iterations": "network_iterations",
                 "wall_s": "wall_time_s", "q_ratio_mean": "boundary_term_ratio_fa_mean",
                 "q_ratio_max": "boundary_term_ratio_fa_max", "q_mean_kPa_per_um": "boundary_term_fa_mean_kPa_per_um",

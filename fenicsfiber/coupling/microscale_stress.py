@@ -204,8 +204,6 @@ class MicroscaleStress(QuadraturePointBase):
             self._Q = q / np.linalg.det(F)[:, None]
             self._q.x.array.reshape(-1, 3)[self._slots] = q
             self._dq.x.array.reshape(-1, 27)[self._slots] = dq.reshape(-1, 27)
-        elif self.boundary_term:
-            self._Q = np.zeros((len(F), 3))
         self._accepted(report)
         self._seconds[2] += time.perf_counter() - started
         return True
@@ -314,8 +312,10 @@ class MicroscaleStress(QuadraturePointBase):
 
     def boundary_term_gauss(self) -> np.ndarray | None:
         """Q (kPa/µm, per current volume) at the Gauss points of the owned cells, from the
-        last update; None where the term is off."""
-        return self._Q if self.boundary_term else None
+        last update (zeros for a model that supplies none); None where the term is off."""
+        if not self.boundary_term:
+            return None
+        return self._Q if self._supplied_term else np.zeros((self.model.points, 3))
 
     def commit(self) -> None:
         self.model.commit()

@@ -229,13 +229,14 @@ class NetworkModel:
             if not np.all(self.has_base[skip]):
                 raise ValueError("only points with a committed solve (barely_moved) can be linearised")
             dF = (F - self.F_last).reshape(n, 9)[skip]
-            tau[skip] = self.tau_base[skip] + np.einsum("pij,pj->pi", self.dtau_base[skip].reshape(-1, 9, 9),
-                                                       dF).reshape(-1, 3, 3)
-            dtau[skip] = self.dtau_base[skip]
+            # a value and its derivative along F, linearised from the committed solve
+            pairs = [(tau, dtau, self.tau_base, self.dtau_base)]
             if self.boundary_term:
-                face[skip] = self.face_base[skip] + np.einsum("pij,pj->pi", self.dface_base[skip].reshape(-1, 9, 9),
-                                                             dF).reshape(-1, 9)
-                dface[skip] = self.dface_base[skip]
+                pairs.append((face, dface, self.face_base, self.dface_base))
+            for value, slope, base, base_slope in pairs:
+                value[skip] = (base[skip].reshape(-1, 9) + np.einsum(
+                    "pij,pj->pi", base_slope[skip].reshape(-1, 9, 9), dF)).reshape(value[skip].shape)
+                slope[skip] = base_slope[skip]
         if self.options.secant and not self.rebased:
             self._secant_start(F, ~skip)
         report = Report(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, np.int64), skip)

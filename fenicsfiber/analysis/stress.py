@@ -25,13 +25,16 @@ def max_principal(sigma: np.ndarray) -> np.ndarray:
 
 
 class StressSampler:
-    """Evaluates the problem's Cauchy stress on the cells this rank owns."""
+    """Evaluates the problem's Cauchy stress on the cells this rank owns, or on ``cells``
+    of them."""
 
-    def __init__(self, problem):
+    def __init__(self, problem, cells: np.ndarray | None = None):
         self.problem = problem
         domain = problem.domain
         self.points, _ = basix.make_quadrature(basix.CellType.hexahedron, FULL_DEGREE)
-        self.cells = np.arange(domain.topology.index_map(3).size_local, dtype=np.int32)
+        owned = domain.topology.index_map(3).size_local
+        self._owned = owned
+        self.cells = np.arange(owned, dtype=np.int32) if cells is None else np.asarray(cells, np.int32)
         q1 = basix.create_element(basix.ElementFamily.P, basix.CellType.hexahedron, 1)
         shape_at_gauss = q1.tabulate(0, self.points)[0, :, :, 0]  # (points, nodes)
         self._extrapolate = np.linalg.inv(shape_at_gauss)
@@ -45,16 +48,19 @@ class StressSampler:
         reduced_at = centre if problem.parameters["volumetric_integration"] == "reduced" else self.points
         self._full = jit.expression(sigma_full, self.points)
         self._reduced = jit.expression(sigma_reduced, reduced_at)
+        self._reduced_points = len(reduced_at)
 
     def gauss(self) -> np.ndarray:
-        """σ at the Gauss points: array (owned cells, 8, 3, 3)."""
+        """σ at the Gauss points: array (the sampler's cells, 8, 3, 3)."""
         n = len(self.cells)
         sigma = np.zeros((n, len(self.points), 3, 3))
-        if self._supplied:
-            sigma += self.problem.material.cauchy_gauss().reshape(n, -1, 3, 3)
+        if self._supplied:  # supplied at every owned cell's points
+            sigma += self.problem.material.cauchy_gauss().reshape(self._owned, -1, 3, 3)[self.cells]
         if self._full is not None:
-            sigma += self._full.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
-            sigma += self._reduced.eval(self.problem.domain, self.cells).reshape(n, -1, 3, 3)
+            # the shape spelled out: a rank may hold none of the sampler's cells
+            sigma += self._full.eval(self.problem.domain, self.cells).reshape(sigma.shape)
+            reduced = self._reduced.eval(self.problem.domain, self.cells)
+            sigma += reduced.reshape(n, self._reduced_points, 3, 3)  # one point broadcasts
         return sigma
 
     def cell_average(self, gauss: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ import dataclasses
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.mesh.gel import _graded, _uniform, _with_gmsh
+from fenicsfiber.mesh.gel import _graded, _uniform, _with_gmsh, add_face_groups
 from fenicsfiber.mesh.local_refinement import extrusion_layers
 from fenicsfiber.validation import require_choice, require_non_negative, require_positive
 
@@ -83,11 +83,6 @@ def node_lines(g: CellGelGeometry, extent: tuple[float, float], mirrors: tuple[b
     return lines[0], lines[1], z
 
 
-def estimated_cells(g: CellGelGeometry, extent, mirrors) -> int:
-    x, y, z = node_lines(g, extent, mirrors)
-    return (len(x) - 1) * (len(y) - 1) * (len(z) - 1)
-
-
 @dataclasses.dataclass
 class CellGelMesh:
     """A distributed cell-gel mesh, its facet tags, geometry and node lines (µm)."""
@@ -123,12 +118,7 @@ def build_cell_gel(g: CellGelGeometry, extent: tuple[float, float], mirrors: tup
             gmsh.model.addPhysicalGroup(3, [tag for _, tag in volume], 1, name="gel")
             planes = {"x_min": (0, x[0]), "x_max": (0, x[-1]), "y_min": (1, y[0]), "y_max": (1, y[-1]),
                       "bottom": (2, z[0]), "top": (2, z[-1])}
-            tol = 1e-6 * max(g.lateral_size, g.thickness)
-            for name, (axis, value) in planes.items():
-                tags = [tag for _, tag in gmsh.model.getEntities(2)
-                        if abs(gmsh.model.getBoundingBox(2, tag)[axis] - value) < tol
-                        and abs(gmsh.model.getBoundingBox(2, tag)[axis + 3] - value) < tol]
-                gmsh.model.addPhysicalGroup(2, tags, CELL_GEL_TAGS[name], name=name)
+            add_face_groups(gmsh, planes, CELL_GEL_TAGS, 1e-6 * max(g.lateral_size, g.thickness))
             gmsh.model.mesh.generate(3)
         return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3)
 

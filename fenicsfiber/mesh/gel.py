@@ -213,23 +213,28 @@ def _add_gel_model(gmsh, geometry: GelGeometry) -> None:
     geo.synchronize()
     gmsh.model.addPhysicalGroup(3, [tag for _, tag in vol], 1, name="gel")
 
-    tol = 1e-6 * max(geometry.length, geometry.thickness)
     planes = {
         "left": (0, 0.0), "right": (0, geometry.length),
         "bottom": (1, 0.0), "top": (1, geometry.thickness),
         "front": (2, 0.0), "back": (2, geometry.width),
     }
-    for name, (axis, value) in planes.items():
-        tags = []
-        for _, tag in gmsh.model.getEntities(2):
-            box = gmsh.model.getBoundingBox(2, tag)
-            if abs(box[axis] - value) < tol and abs(box[axis + 3] - value) < tol:
-                tags.append(tag)
-        gmsh.model.addPhysicalGroup(2, tags, FACET_TAGS[name], name=name)
+    add_face_groups(gmsh, planes, FACET_TAGS, 1e-6 * max(geometry.length, geometry.thickness))
     gmsh.model.mesh.generate(3)
     types = [gmsh.model.mesh.getElementProperties(t)[0] for t in gmsh.model.mesh.getElementTypes(3)]
     if types != ["Hexahedron 8"]:  # DOLFINx meshes hold one cell type
         raise RuntimeError(f"gel mesh ({geometry.layout} layout) has cells {types}, not only hexahedra")
+
+
+def add_face_groups(gmsh, planes: dict, tags: dict, tol: float) -> None:
+    """A physical group of the surfaces lying in each plane ``name -> (axis, value)`` of
+    an axis-aligned block, tagged ``tags[name]``."""
+    for name, (axis, value) in planes.items():
+        inside = []
+        for _, tag in gmsh.model.getEntities(2):
+            box = gmsh.model.getBoundingBox(2, tag)
+            if abs(box[axis] - value) < tol and abs(box[axis + 3] - value) < tol:
+                inside.append(tag)
+        gmsh.model.addPhysicalGroup(2, inside, tags[name], name=name)
 
 
 def _restore_signal_handlers() -> None:

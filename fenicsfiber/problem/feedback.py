@@ -43,9 +43,6 @@ class FeedbackProblem(LoadControl):
         step = self._time_trial - self.time
         self.problem.set_load(self.force + step * self.rate * (1.0 - self.value / self.target))
 
-    def solve(self) -> tuple[bool, int, float]:
-        return self.problem.solve()
-
     def commit(self) -> None:
         problem = self.problem
         problem.commit()

@@ -57,6 +57,9 @@ class LoadControl:
     def relax_material(self) -> None:
         self.problem.relax_material()
 
+    def solve(self) -> tuple[bool, int, float]:
+        return self.problem.solve()
+
     def rollback(self) -> None:
         self.problem.rollback()
         self.problem.set_load(self.force)
@@ -101,7 +104,7 @@ class SetPointProblem(LoadControl):
     def solve(self) -> tuple[bool, int, float]:
         if self.problem.load_factor == 0.0:
             self._start_from_rest()
-        return self.problem.solve()
+        return super().solve()
 
     def commit(self) -> None:
         problem = self.problem

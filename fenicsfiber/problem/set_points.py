@@ -27,6 +27,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenicsfiber import jit
+from fenicsfiber.analysis.stress import StressSampler, max_principal
 from fenicsfiber.errors import SceneError
 from fenicsfiber.problem.protocols import StressIncrements
 
@@ -112,6 +113,12 @@ class CellWork:
         self.comm, self.traction, self.owned = comm, traction, owned
         self.work = self.load = self.stroke = 0.0  # at the last commit: W, λ, f·u
 
+    @classmethod
+    def of(cls, problem) -> "CellWork":
+        """The work of ``problem``'s point loads, scaled by its load factor."""
+        V = problem.V
+        return cls(problem.domain.comm, problem.traction_vector(), V.dofmap.index_map.size_local * V.dofmap.index_map_bs)
+
     def _stroke(self, vec) -> float:
         """f·u: the displacement work-conjugate to λ (µm)."""
         return self.comm.allreduce(float(_owned(self.traction, self.owned) @ _owned(vec, self.owned)), op=MPI.SUM)
@@ -144,10 +151,8 @@ class FAPrincipalStress(_Stateless):
     name, unit, degree = "fa_stress", "Pa", 1
 
     def __init__(self, problem, cells: np.ndarray):
-        from fenicsfiber.analysis.stress import StressSampler
-
         self.problem, self.cells = problem, cells
-        self.sampler = StressSampler(problem)
+        self.sampler = StressSampler(problem, cells)
         comm = problem.domain.comm
         self.comm = comm
         self.count = comm.allreduce(len(cells), op=MPI.SUM) * len(self.sampler.points)
@@ -168,17 +173,11 @@ class FAPrincipalStress(_Stateless):
                            (ufl.derivative(reduced, problem.u, self.w), reduced_at)]
         self._increments = [(jit.expression(expr, points), len(points)) for expr, points in increments]
 
-    def _sigma(self) -> np.ndarray:
-        """σ (kPa) at the Gauss points of the FA cells: (cells, points, 3, 3)."""
-        owned = np.arange(len(self.sampler.cells))
-        return self.sampler.gauss()[np.isin(owned, self.cells)]
-
     def _mean(self, values: np.ndarray) -> float:
         return self.comm.allreduce(float(values.sum()), op=MPI.SUM) / self.count * KPA_TO_PA
 
     def value(self, u, load) -> float:
-        sym = self._symmetric(self._sigma())
-        return self._mean(np.linalg.eigvalsh(sym)[..., -1])
+        return self._mean(max_principal(self.sampler.gauss()))
 
     @staticmethod
     def _symmetric(sigma):
@@ -195,15 +194,13 @@ class FAPrincipalStress(_Stateless):
         return total
 
     def derivative(self, u, load, w, dload) -> float:
-        values, vectors = np.linalg.eigh(self._symmetric(self._sigma()))
-        n = vectors[..., -1]
+        n = np.linalg.eigh(self._symmetric(self.sampler.gauss()))[1][..., -1]
         # a simple largest eigenvalue: dσ1 = n·dσ·n (at rest all three coincide: the largest of dσ's)
         d_sigma = self._symmetric(self._increment(w))
         return self._mean(np.einsum("cpi,cpij,cpj->cp", n, d_sigma, n))
 
     def at_rest(self, w) -> float:
-        return self._mean(np.linalg.eigvalsh(self._symmetric(self._increment(w)))[..., -1])
-
+        return self._mean(max_principal(self._increment(w)))
 
 
 def set_point_on_gel(name: str, problem, gel) -> SetPoint:
@@ -216,7 +213,7 @@ def set_point_on_gel(name: str, problem, gel) -> SetPoint:
     if name == "fa_displacement":
         return FADisplacement(comm, owned_blocks(V, gel.top_fa_marker()), V.dofmap.index_map_bs)
     if name == "work":
-        return CellWork(comm, problem.traction_vector(), V.dofmap.index_map.size_local * V.dofmap.index_map_bs)
+        return CellWork.of(problem)
     if name == "fa_stress":
         return FAPrincipalStress(problem, fa_cells(gel))
     raise SceneError(f"loading.set_point must be one of 'fa_displacement', 'work', 'fa_stress', got {name!r}")

@@ -112,10 +112,7 @@ class WorkDone:
     def __init__(self, problem):
         from fenicsfiber.problem.set_points import CellWork
 
-        V = problem.V
-        self.problem = problem
-        self.work = CellWork(problem.domain.comm, problem.traction_vector(),
-                             V.dofmap.index_map.size_local * V.dofmap.index_map_bs)
+        self.problem, self.work = problem, CellWork.of(problem)
 
     def step(self, result) -> None:
         self.work.commit(self.problem.u.x.petsc_vec, self.problem.load_factor)

@@ -193,3 +193,17 @@ def test_unbalanced_adhesions_from_a_file_are_refused(tmp_path):
     path.write_text("x_um,y_um,force_nN\n10,0,6\n-10,0,6\n0,10,3\n")
     with pytest.raises(SceneError, match="not zero: a contractile"):
         cell_scene(tmp_path, QUIET, {"cell": {"adhesions_file": str(path)}})
+
+
+def test_the_adhesions_file_s_bytes_are_in_the_fingerprint(tmp_path):
+    """Two files at one path with other adhesions give other fingerprints, and a file
+    changed after the scene was read is refused, not run under the old fingerprint."""
+    path = tmp_path / "adhesions.csv"
+    path.write_text("x_um,y_um\n10,0\n-10,0\n")
+    first = cell_scene(tmp_path, QUIET, {"cell": {"adhesions_file": str(path)}})
+    path.write_text("x_um,y_um\n11,0\n-11,0\n")
+    second = cell_scene(tmp_path, QUIET, {"cell": {"adhesions_file": str(path)}})
+    assert first.fingerprint != second.fingerprint
+    assert [a.centre[0] for a in second.cell.build()] == [11.0, -11.0]
+    with pytest.raises(SceneError, match="has changed since the scene was read"):
+        first.cell.build()

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
+import io
 import time
 from pathlib import Path
 
@@ -26,7 +28,9 @@ from fenicsfiber.validation import require_int, require_non_negative, require_nu
 class CellLayout:
     """The cell(s) on the gel: radii (µm; radius_y 0 for a disc), the adhesions on the rim
     (count, side in µm, force each in nN towards the centre) or read from
-    ``adhesions_file`` (CSV ``x_um, y_um[, force_nN]`` relative to the centre), a second
+    ``adhesions_file`` (CSV ``x_um, y_um[, force_nN]`` relative to the centre; the scene
+    records the sha256 of its bytes, ``adhesions_digest``, and a run refuses a file that
+    has changed since), a second
     cell ``second_cell_distance`` µm away along x (0: none), and the direction (degrees
     from x) of the radial profile."""
 
@@ -36,6 +40,7 @@ class CellLayout:
     adhesion_size: float = 2.0
     adhesion_force: float = 6.0
     adhesions_file: str = ""
+    adhesions_digest: str = ""
     second_cell_distance: float = 0.0
     profile_angle: float = 0.0
     sensing_threshold: float = 0.1  # µm: the depth of sensing is that of |u| ≥ this
@@ -70,7 +75,8 @@ class CellLayout:
         adhesions = []
         for k, centre in enumerate(self.centres()):
             if self.adhesions_file:
-                offsets, forces = read_adhesions(Path(self.adhesions_file), self.adhesion_force)
+                offsets, forces = read_adhesions(Path(self.adhesions_file), self.adhesion_force,
+                                                 self.adhesions_digest)
                 adhesions += at_offsets(centre, offsets, forces, self.adhesion_size, k)
             else:
                 adhesions += ring(centre, self.radii, self.adhesions, self.adhesion_force, self.adhesion_size, k)
@@ -83,13 +89,25 @@ class CellLayout:
         return tuple(np.abs(points).max(axis=0) + 0.5 * self.adhesion_size)
 
 
-def read_adhesions(path: Path, default_force: float) -> tuple[np.ndarray, np.ndarray]:
-    """Positions (µm, relative to the cell's centre) and forces (nN) of a CSV file with
-    columns x_um, y_um and optionally force_nN."""
+def adhesions_digest(path: Path) -> str:
+    """The sha256 of an adhesions file's bytes: what the scene's fingerprint holds of it."""
     try:
-        rows = list(csv.DictReader(path.open()))
+        return hashlib.sha256(path.read_bytes()).hexdigest()
     except OSError as err:
         raise SceneError(f"cell.adhesions_file {path} cannot be read ({err.strerror or err})") from None
+
+
+def read_adhesions(path: Path, default_force: float, digest: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Positions (µm, relative to the cell's centre) and forces (nN) of a CSV file with
+    columns x_um, y_um and optionally force_nN; with ``digest``, only the file it is of."""
+    if digest and adhesions_digest(path) != digest:
+        raise SceneError(f"cell.adhesions_file {path} has changed since the scene was read: "
+                         "read the scene again so that its fingerprint is of the file as it is now")
+    try:
+        rows = list(csv.DictReader(io.StringIO(path.read_text())))
+    except (OSError, UnicodeDecodeError) as err:
+        raise SceneError(f"cell.adhesions_file {path} cannot be read ({getattr(err, 'strerror', None) or err})") \
+            from None
     if not rows or not {"x_um", "y_um"} <= set(rows[0]):
         raise SceneError(f"cell.adhesions_file {path} needs a header with x_um, y_um (and optionally force_nN) "
                          "and at least one row")

@@ -135,7 +135,8 @@ KEY_DOCS = {
     "cell.adhesion_size": ("Side of each adhesion's square patch on the top surface (µm)", "> 0, ≥ fine_size"),
     "cell.adhesion_force": ("Force of each adhesion towards the cell's centre (nN)", "> 0"),
     "cell.adhesions_file": ("CSV of adhesion positions (x_um, y_um, optionally force_nN) relative to the centre, "
-                            "in place of the rim; relative to the scene file", "a path; forces in balance"),
+                            "in place of the rim; relative to the scene file. The fingerprint holds its bytes' sha256, and a "
+                            "run refuses a file changed since the scene was read", "a path; forces in balance"),
     "cell.second_cell_distance": ("A second, identical cell this far along x, centre to centre (µm); 0 for none",
                                   "0, or ≥ the two cells' size"),
     "cell.profile_angle": ("Direction of radial_profile.csv from the cell's centre (degrees from x)", "any"),

@@ -20,7 +20,7 @@ from fenicsfiber.materials.continuum import continuum_material
 from fenicsfiber.mesh.cell_gel import CellGelGeometry
 from fenicsfiber.mesh.gel import GelGeometry
 from fenicsfiber.problem.hyperelastic import check_locking, default_parameters
-from fenicsfiber.scenes.cell_scene import CellLayout, resolved_geometry
+from fenicsfiber.scenes.cell_scene import CellLayout, adhesions_digest, resolved_geometry
 from fenicsfiber.scenes.fiber_model import FIBER_MODELS, parse_fiber_sections
 from fenicsfiber.scenes.loadings import (  # noqa: F401 - the loading classes, re-exported
     LOADINGS,
@@ -172,6 +172,8 @@ class Scene:
         physics.pop("outputs"), physics.pop("sweep_thickness"), physics.pop("preset")
         if physics["microscale"] is not None:  # the plug-in's bytes decide, not where the file lies
             physics["microscale"].pop("path")
+        if physics["cell"] is not None:  # as for the plug-in: the adhesions file's bytes decide
+            physics["cell"].pop("adhesions_file")
         physics["material_type"] = None if self.material is None else type(self.material).__name__
         return physics
 
@@ -314,7 +316,10 @@ def _cell_section(raw: dict, base: Path) -> dict:
     if section.get("adhesions_file"):
         if not isinstance(section["adhesions_file"], str):
             raise SceneError(f"cell.adhesions_file must be a path string, got {section['adhesions_file']!r}")
-        section["adhesions_file"] = str((base / section["adhesions_file"]).resolve())
+        if "adhesions_digest" in section:
+            raise SceneError("cell.adhesions_digest is not a scene field: the scene records the file's digest itself")
+        path = (base / section["adhesions_file"]).resolve()
+        section["adhesions_file"], section["adhesions_digest"] = str(path), adhesions_digest(path)
     return section
 
 

@@ -181,6 +181,8 @@ def test_the_run_writes_the_profile_and_the_decay(tmp_path):
     ({"geometry": {"fine_size": 3.0, "coarse_size": 12.0}, "cell": {"adhesion_size": 0.5}}, "holds no mesh node"),
     ({"cell": {"radius": -1.0}}, "cell.radius must be > 0"),
     ({"cell": {"speed": 1.0}}, "cell: unknown key"),
+    ({"loading": {"set_point": "fa_stress", "target": 100.0}}, "loading.set_point must be one of"),
+    ({"loading": {"target": 1.0}}, "needs loading.set_point"),
 ])
 def test_bad_layouts_are_refused_before_anything_runs(tmp_path, change, message):
     with pytest.raises(SceneError, match=message):
@@ -207,3 +209,28 @@ def test_the_adhesions_file_s_bytes_are_in_the_fingerprint(tmp_path):
     assert [a.centre[0] for a in second.cell.build()] == [11.0, -11.0]
     with pytest.raises(SceneError, match="has changed since the scene was read"):
         first.cell.build()
+
+
+def test_a_set_point_holds_the_whole_cell_s_mean_adhesion_displacement(tmp_path):
+    """The quarter model under ``loading.set_point = "fa_displacement"`` finds the force
+    per adhesion; the whole block under that force, as a given load, moves its adhesions'
+    nodes by the target on average (their mean |u| computed here from the nodes)."""
+    from fenicsfiber.analysis.cell import top_surface_nodes
+    from fenicsfiber.scenes.runner import run_scene
+
+    shared = MPI.COMM_WORLD.bcast(str(tmp_path), root=0)
+    target = 0.3  # µm: a quarter of what 6 nN per adhesion gives
+    metrics = run_scene(cell_scene(shared, {**COARSE, "loading.set_point": "fa_displacement",
+                                            "loading.target": target}), progress=False)
+    assert metrics["set_point_value"] == pytest.approx(target, rel=1e-6)
+    force = metrics["adhesion_force_nN"]
+    assert 0.5 < force < 6.0 and metrics["cell_force_nN"] == pytest.approx(4 * force, rel=1e-12)
+    scene = cell_scene(tmp_path, {**COARSE, "geometry.symmetry": "none", "cell.adhesion_force": force})
+    problem, gel, adhesions = solved(scene)
+    nodes = top_surface_nodes(gel, problem.u)
+    if MPI.COMM_WORLD.rank == 0:
+        inside = np.zeros(len(nodes), bool)
+        for a in adhesions:
+            inside |= np.all(np.abs(nodes[:, :2] - a.centre) <= 0.5 * a.size + 1e-9, axis=1)
+        assert np.linalg.norm(nodes[inside, 2:], axis=1).mean() == pytest.approx(target, rel=1e-5)
+    problem.destroy()

@@ -206,7 +206,7 @@ def test_bad_set_points_are_refused_before_anything_runs(tmp_path, loading, mess
 def test_a_work_set_point_on_a_shear_scene_is_refused(tmp_path):
     raw = tomllib.loads((REPO / "demos" / "yeoh_shear.toml").read_text())
     raw["loading"].update({"set_point": "work", "target": 1.0})
-    with pytest.raises(SceneError, match="need the paper.s gel loaded through its FA"):
+    with pytest.raises(SceneError, match="need a cell.s force"):
         parse_scene(raw, {"output.directory": str(tmp_path)})
 
 

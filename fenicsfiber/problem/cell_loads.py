@@ -136,23 +136,50 @@ def cell_traction(gel, adhesions: list[Adhesion]):
         return bcs, lambda load_factor: None
 
     def point_loads(V):
-        owned = V.dofmap.index_map.size_local
-        X = V.tabulate_dof_coordinates()[:owned]
-        top = np.isclose(X[:, 2], g.thickness, atol=tol)
-        weight = np.ones(owned)
-        for axis, mirrored in enumerate(gel.mirrors):
-            if mirrored:
-                weight[np.isclose(X[:, axis], 0.0, atol=tol)] *= 0.5
         bs = V.dofmap.index_map_bs
         loads = []
-        for a, n in zip(adhesions, counts):
-            nodes = np.nonzero(top & _inside(X[:, 0], X[:, 1], a, tol))[0]
+        for a, n, (nodes, weight) in zip(adhesions, counts, adhesion_nodes(V, gel, adhesions)):
             for component in (0, 1):
                 if a.force[component] != 0.0:
-                    loads.append((nodes * bs + component, weight[nodes] * a.force[component] / n))
+                    loads.append((nodes * bs + component, weight * a.force[component] / n))
         return loads
 
     return dirichlet, point_loads, counts
+
+
+def adhesion_nodes(V, gel, adhesions: list[Adhesion]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per adhesion: this rank's owned top nodes (blocks of V) inside its patch, and their
+    weights, ½ on each symmetry plane of a reduced model (module docstring)."""
+    g = gel.geometry
+    tol = 1e-6 * max(g.lateral_size, g.thickness)
+    owned = V.dofmap.index_map.size_local
+    X = V.tabulate_dof_coordinates()[:owned]
+    top = np.isclose(X[:, 2], g.thickness, atol=tol)
+    weight = np.ones(owned)
+    for axis, mirrored in enumerate(gel.mirrors):
+        if mirrored:
+            weight[np.isclose(X[:, axis], 0.0, atol=tol)] *= 0.5
+    out = []
+    for a in adhesions:
+        nodes = np.nonzero(top & _inside(X[:, 0], X[:, 1], a, tol))[0]
+        out.append((nodes.astype(np.int32), weight[nodes]))
+    return out
+
+
+def set_point_on_cell(name: str, problem, gel, adhesions: list[Adhesion]):
+    """The set point ``name`` of the whole cell(s) on ``gel``, on its reduced model too:
+    the mean |u| over every adhesion's nodes, or the work of every adhesion's force."""
+    from fenicsfiber.problem.set_points import CellWork, FADisplacement
+
+    if name == "work":
+        return CellWork.of(problem, copies=2 ** sum(gel.mirrors))
+    if name != "fa_displacement":
+        raise SceneError(f"loading.set_point of a cell scene must be 'fa_displacement' or 'work', got {name!r}")
+    # a node in two patches (they never overlap: check_layout) would count once per patch
+    parts = adhesion_nodes(problem.V, gel, adhesions)
+    blocks = np.concatenate([nodes for nodes, _ in parts])
+    weights = np.concatenate([weight for _, weight in parts])
+    return FADisplacement(problem.domain.comm, blocks, problem.V.dofmap.index_map_bs, weights)
 
 
 def kept(adhesions: list[Adhesion], mirrors, tol: float) -> list[Adhesion]:

@@ -75,29 +75,35 @@ def _owned(vec: PETSc.Vec, owned: int) -> np.ndarray:
 
 
 class FADisplacement(_Stateless):
-    """ū_FA (µm) over the FA nodes ``blocks`` (this rank's owned node indices)."""
+    """ū_FA (µm): the mean |u| over the FA nodes ``blocks`` (this rank's owned node
+    indices), each counted with its ``weights`` (1 by default; ½ on a reduced model's
+    symmetry plane, where the full block holds the node once, not twice)."""
 
     name, unit, degree = "fa_displacement", "µm", 1
 
-    def __init__(self, comm, blocks: np.ndarray, bs: int = 3):
+    def __init__(self, comm, blocks: np.ndarray, bs: int = 3, weights: np.ndarray | None = None):
         self.comm = comm
         self.dofs = (blocks[:, None] * bs + np.arange(bs)).ravel()
-        self.count = comm.allreduce(len(blocks), op=MPI.SUM)
+        self.weights = np.ones(len(blocks)) if weights is None else np.asarray(weights, float)
+        self.count = comm.allreduce(float(self.weights.sum()), op=MPI.SUM)
         self.bs = bs
 
     def _nodes(self, vec) -> np.ndarray:
         return vec.array_r[self.dofs].reshape(-1, self.bs)
 
+    def _mean(self, local: np.ndarray) -> float:
+        return self.comm.allreduce(float(self.weights @ local), op=MPI.SUM) / self.count
+
     def value(self, u, load) -> float:
-        return self.comm.allreduce(float(np.linalg.norm(self._nodes(u), axis=1).sum()), op=MPI.SUM) / self.count
+        return self._mean(np.linalg.norm(self._nodes(u), axis=1))
 
     def derivative(self, u, load, w, dload) -> float:
         un, wn = self._nodes(u), self._nodes(w)
         size = np.linalg.norm(un, axis=1)
         moved = size > 0.0
-        local = float(np.sum(np.einsum("ni,ni->n", un[moved], wn[moved]) / size[moved]))
-        local += float(np.linalg.norm(wn[~moved], axis=1).sum())  # one-sided where a node has not moved
-        return self.comm.allreduce(local, op=MPI.SUM) / self.count
+        rate = np.linalg.norm(wn, axis=1)  # one-sided where a node has not moved
+        rate[moved] = np.einsum("ni,ni->n", un[moved], wn[moved]) / size[moved]
+        return self._mean(rate)
 
     def at_rest(self, w) -> float:
         return self.value(w, 0.0)
@@ -109,19 +115,22 @@ class CellWork:
 
     name, unit, degree = "work", "nN·µm", 2
 
-    def __init__(self, comm, traction: PETSc.Vec, owned: int):
-        self.comm, self.traction, self.owned = comm, traction, owned
+    def __init__(self, comm, traction: PETSc.Vec, owned: int, copies: float = 1.0):
+        self.comm, self.traction, self.owned, self.copies = comm, traction, owned, float(copies)
         self.work = self.load = self.stroke = 0.0  # at the last commit: W, λ, f·u
 
     @classmethod
-    def of(cls, problem) -> "CellWork":
-        """The work of ``problem``'s point loads, scaled by its load factor."""
+    def of(cls, problem, copies: float = 1.0) -> "CellWork":
+        """The work of ``problem``'s point loads, scaled by its load factor, on a model
+        that is 1/``copies`` of the whole (a symmetric quarter: 4)."""
         V = problem.V
-        return cls(problem.domain.comm, problem.traction_vector(), V.dofmap.index_map.size_local * V.dofmap.index_map_bs)
+        return cls(problem.domain.comm, problem.traction_vector(),
+                   V.dofmap.index_map.size_local * V.dofmap.index_map_bs, copies)
 
     def _stroke(self, vec) -> float:
-        """f·u: the displacement work-conjugate to λ (µm)."""
-        return self.comm.allreduce(float(_owned(self.traction, self.owned) @ _owned(vec, self.owned)), op=MPI.SUM)
+        """f·u of the whole: the displacement work-conjugate to λ (µm)."""
+        local = float(_owned(self.traction, self.owned) @ _owned(vec, self.owned))
+        return self.copies * self.comm.allreduce(local, op=MPI.SUM)
 
     def value(self, u, load) -> float:
         return self.work + 0.5 * (self.load + load) * (self._stroke(u) - self.stroke)

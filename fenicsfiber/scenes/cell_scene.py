@@ -166,15 +166,26 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     from fenicsfiber.scenes.runner import build_material
     from fenicsfiber.scenes.traction_stages import Progress
 
-    g, layout = scene.geometry, scene.cell
+    g, layout, loading = scene.geometry, scene.cell, scene.loading
     start = time.perf_counter()
     mirrors = model_mirrors(scene)
     tol = 1e-6 * max(g.lateral_size, g.thickness)
     adhesions = kept(layout.build(), mirrors, tol)
+    # with a set point the load factor is the unknown force (nN) of an adhesion that pulls
+    # cell.adhesion_force as given: the layout's forces become its proportions
+    unit = layout.adhesion_force if loading.set_point else 1.0
+    loaded = [dataclasses.replace(a, force=tuple(f / unit for f in a.force)) for a in adhesions]
     with RunFolder(scene.output_dir / folder_name(scene.name, g.thickness), comm) as out:
         gel = build_cell_gel(g, layout.extent, mirrors, comm)
-        dirichlet, point_loads, counts = cell_traction(gel, adhesions)
+        dirichlet, point_loads, counts = cell_traction(gel, loaded)
         problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh), dirichlet, point_loads, scene.solver)
+        control = problem
+        if loading.set_point:
+            from fenicsfiber.problem.cell_loads import set_point_on_cell
+            from fenicsfiber.problem.set_point import SetPointProblem
+
+            set_point = set_point_on_cell(loading.set_point, problem, gel, loaded)
+            control = SetPointProblem(problem, set_point, loading.target)
         bar = Progress(comm, scene.loading.steps, f"cell h={g.thickness:g} µm", progress)
         fields = sampler = None
         if scene.outputs.xdmf:
@@ -190,7 +201,7 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
                 fields.write(result.load_factor, None if sampler is None else sampler.cell_average(sampler.gauss()))
 
         try:
-            history = solve_load_path(problem, scene.loading.steps, scene.loading.max_cutbacks, on_step)
+            history = solve_load_path(control, loading.steps, loading.max_cutbacks, on_step)
         except ConvergenceError as err:
             on_rank0(comm, write_json, out / "status.json", {"converged": False, "message": str(err),
                                                              "scene_fingerprint": scene.fingerprint})
@@ -200,6 +211,13 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
             if fields is not None:
                 fields.close()
         metrics, profiles = cell_metrics(gel, problem.u, layout, adhesions, layout.sensing_threshold)
+        # the force (nN) of an adhesion that pulls cell.adhesion_force as given
+        scale = problem.load_factor * layout.adhesion_force / unit
+        metrics.update({"adhesion_force_nN": scale, "cell_force_nN": scale / layout.adhesion_force * float(
+            sum(np.hypot(*a.force) for a in layout.build() if a.cell == 0))})
+        if control is not problem:
+            metrics.update({"set_point": loading.set_point, "set_point_target": loading.target,
+                            "set_point_value": set_point.value(problem.u.x.petsc_vec, problem.load_factor)})
         metrics.update({"scene": scene.name, "model": scene.model, "scene_fingerprint": scene.fingerprint,
                         "converged": True, "thickness_um": g.thickness, "lateral_size_um": g.lateral_size,
                         "symmetry_planes": [axis for axis, m in zip("xy", mirrors) if m],

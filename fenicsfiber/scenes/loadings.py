@@ -15,6 +15,8 @@ from fenicsfiber.validation import require_choice, require_int, require_positive
 
 #: The quantities a cell can hold, with their units (``problem.set_points``).
 SET_POINTS = {"fa_displacement": "µm", "work": "nN·µm", "fa_stress": "Pa"}
+#: What a whole cell can hold: the mean |u| over all its adhesions' nodes, or its work.
+CELL_SET_POINTS = ("fa_displacement", "work")
 
 
 def _check_stepping(loading) -> None:
@@ -101,13 +103,23 @@ class SimpleShearLoading:
 
 @dataclasses.dataclass(frozen=True)
 class CellLoading:
-    """A whole cell on a 3D gel: its adhesions' forces are in [cell], ramped over ``steps``."""
+    """A whole cell on a 3D gel: its adhesions' forces are in [cell], ramped over ``steps``;
+    or, with ``set_point``, the factor on them is the unknown that brings the cell's
+    ``set_point`` (``CELL_SET_POINTS``) to ``target``, ramped over the steps."""
 
     steps: int = 5
     max_cutbacks: int = 8
+    set_point: str = ""  # "": the forces of [cell] as given
+    target: float = 0.0
 
     def __post_init__(self):
         _check_stepping(self)
+        if self.set_point:
+            require_choice("loading.set_point", self.set_point, set(CELL_SET_POINTS))
+            require_positive(f"loading.target ({SET_POINTS[self.set_point]})", self.target)
+        elif self.target:
+            raise SceneError(f"loading.target = {self.target:g} needs loading.set_point "
+                             f"(one of {', '.join(CELL_SET_POINTS)}) in a cell scene")
 
 
 #: loading.type -> its section's dataclass: the paper's gel loaded through the FA (a

@@ -63,7 +63,9 @@ KEY_DOCS = {
                      "point, or a force the cell adjusts over time), or simple shear of a cube",
                      "focal_adhesion, set_point, feedback, simple_shear"),
     "loading.set_point": ("What the cell holds: the mean FA displacement ū_FA (µm), the work of its force "
-                          "(nN·µm) or the FA's mean largest principal stress (Pa)", "fa_displacement, work, fa_stress"),
+                          "(nN·µm) or the FA's mean largest principal stress (Pa). A whole cell: the mean |u| over "
+                          "its adhesions' nodes, or the work of all its adhesions; \"\" for the forces of [cell]",
+                          "fa_displacement, work, fa_stress; a cell: \"\", fa_displacement, work"),
     "loading.target": ("The set point's value, in its unit; an FA displacement below geometry.fa_start",
                        "> 0"),
     "loading.rate": ("The cell's force rate far from its set point: df/dt = rate·(1 − g/target) (nN/s)", "> 0"),
@@ -221,7 +223,7 @@ def _schema_keys() -> list[tuple[str, str, str, str]]:
         keys.append((f"solver.{name}", solver_types[name], shown, "all"))
     keys += _dataclass_keys("output", schema.Outputs, "all")
     keys.append(("sweep.thickness", "list[float]", "[] (sweep: give --thickness)", "focal_adhesion, set_point"))
-    keys += _dataclass_keys("cell", CellLayout, "cell")
+    keys += _dataclass_keys("cell", CellLayout, "cell", skip=("adhesions_digest",))  # the scene's record
     keys += _dataclass_keys("fibers", FiberParameters, "growth, delaunay")
     keys += _dataclass_keys("network", NetworkSpec, "growth, delaunay", skip=("solver", "generator"))
     keys += _dataclass_keys("network.solver", SolverOptions, "growth, delaunay")

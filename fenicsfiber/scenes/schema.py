@@ -270,9 +270,9 @@ def parse_scene(raw: dict, overrides: dict | None = None, base: str | Path = "."
     loading_raw = _table(raw, "loading")  # copied again: the preset may have filled in its steps
     del loading_raw["type"]
     geometry_raw = _table(raw, "geometry")
-    if not traction and {"set_point", "target"} & set(loading_raw):
-        raise SceneError("loading.set_point and loading.target need the paper's gel loaded through its FA "
-                         "(loading.type = 'set_point' or 'feedback'); a simple-shear scene prescribes its strain")
+    if not (traction or whole_cell) and {"set_point", "target"} & set(loading_raw):
+        raise SceneError("loading.set_point and loading.target need a cell's force (loading.type = 'set_point', "
+                         "'feedback' or 'cell'); a simple-shear scene prescribes its strain")
     loading = _build("loading", LOADINGS[loading_type], loading_raw, REQUIRED["loading"][loading_type])
     geometry_cls = GelGeometry if traction else CellGelGeometry if whole_cell else BlockGeometry
     geometry = _build("geometry", geometry_cls, geometry_raw, REQUIRED["geometry"][loading_type])

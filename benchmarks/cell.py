@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.io.tables import format_table
 from fenicsfiber.scenes.cell_scene import run_cell
 from fenicsfiber.scenes.schema import parse_scene
@@ -40,6 +41,8 @@ OUT = REPO / "benchmarks" / "cell.json"
 QUIET = {"output.xdmf": False, "output.pictures": False}
 DECAY_LAYOUT = "cell_delaunay.toml"
 GAMG = {"ksp_type": "gmres", "pc_type": "gamg", "ksp_rtol": 1e-12, "ksp_max_it": 500}
+#: inexact Newton: the linear solve only as accurate as the step needs
+GAMG_INEXACT = {**GAMG, "ksp_rtol": 1e-8}
 
 
 def scene_of(demo: str, overrides: dict, raw_update=None, name=None):
@@ -119,18 +122,27 @@ def decay_rows(models, thicknesses, lateral: float) -> list[dict]:
     return rows
 
 
-def solver_rows() -> list[dict]:
+def solver_rows(fine_sizes) -> list[dict]:
     rows = []
-    for label, options in (("mumps", {}), ("gmres+gamg", GAMG)):
-        scene = scene_of("cell_continuum.toml", {f"solver.petsc_options.{k}": v for k, v in options.items()},
-                         name=f"solver_{label.replace('+', '_')}")
-        start = time.perf_counter()
-        metrics = run_cell(scene, progress=False)
-        rows.append({"solver": label, "ranks": MPI.COMM_WORLD.size, "cells": metrics["cells"],
-                     "surface_max_um": metrics["surface_displacement_max_um"], "newton": metrics["newton_iterations"],
-                     "wall_s": time.perf_counter() - start})
-        if MPI.COMM_WORLD.rank == 0:
-            print(rows[-1], flush=True)
+    for fine in fine_sizes:
+        for label, options in (("mumps", {}), ("gmres+gamg", GAMG), ("gmres+gamg rtol 1e-8", GAMG_INEXACT)):
+            scene = scene_of("cell_continuum.toml", {"geometry.fine_size": fine,
+                                                     **{f"solver.petsc_options.{k}": v for k, v in options.items()}},
+                             name=f"solver_{label.replace('+', '_').replace(' ', '_')}")
+            start = time.perf_counter()
+            try:
+                metrics = run_cell(scene, progress=False)
+            except ConvergenceError as err:  # a row that says so: the linear solver may give up
+                rows.append({"solver": label, "fine_um": fine, "ranks": MPI.COMM_WORLD.size, "cells": None,
+                             "surface_max_um": None, "newton": None, "wall_s": time.perf_counter() - start,
+                             "failed": str(err)[:120]})
+            else:
+                rows.append({"solver": label, "fine_um": fine, "ranks": MPI.COMM_WORLD.size,
+                             "cells": metrics["cells"], "surface_max_um": metrics["surface_displacement_max_um"],
+                             "newton": metrics["newton_iterations"], "wall_s": time.perf_counter() - start,
+                             "failed": ""})
+            if MPI.COMM_WORLD.rank == 0:
+                print(rows[-1], flush=True)
     return rows
 
 
@@ -139,12 +151,13 @@ def main() -> None:
     parser.add_argument("--part", choices=["cerruti", "decay", "solver", "all"], default="all")
     parser.add_argument("--models", nargs="+", default=["continuum", "delaunay", "growth"])
     parser.add_argument("--thickness", nargs="+", type=float, default=[6.0, 50.0])
+    parser.add_argument("--fine", nargs="+", type=float, default=[1.0], help="the solver part's fine sizes (µm)")
     parser.add_argument("--lateral", type=float, default=180.0, help="the block's side (µm): 15 cell radii each side")
     args = parser.parse_args()
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
     parts = ["cerruti", "decay", "solver"] if args.part == "all" else [args.part]
     for part in parts:
-        rows = {"cerruti": cerruti_rows, "solver": solver_rows,
+        rows = {"cerruti": cerruti_rows, "solver": lambda: solver_rows(args.fine),
                 "decay": lambda: decay_rows(args.models, args.thickness, args.lateral)}[part]()
         if MPI.COMM_WORLD.rank == 0 and rows:
             key = part if MPI.COMM_WORLD.size == 1 else f"{part}_{MPI.COMM_WORLD.size}_ranks"

@@ -139,6 +139,7 @@ def test_one_and_two_ranks_agree(tmp_path):
     """The world communicator and each rank alone: the same profile to 1e-10, for the
     continuum and the Delaunay networks (partitioned with the mesh)."""
     from fenicsfiber.analysis.cell import radial_profile
+    from fenicsfiber.analysis.cell_section import cell_section
 
     if MPI.COMM_WORLD.size == 1:
         pytest.skip("compares a run on every rank with one on each alone: run under mpirun -n 2")
@@ -148,13 +149,17 @@ def test_one_and_two_ranks_agree(tmp_path):
                                     "geometry.lateral_size": 24.0, "geometry.thickness": 4.0,
                                     "geometry.fine_size": 2.0, "geometry.refined_depth": 2.0, "loading.steps": 1})
     for scene in (cell_scene(tmp_path, {**COARSE, "preset": "paper"}), fibers):
-        results = []
+        results, sections = [], []
         for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
             problem, gel, _ = solved(scene, comm)
             results.append(comm.bcast(radial_profile(gel, problem.u, (0.0, 0.0), 45.0), root=0))
+            sections.append(comm.bcast(cell_section(gel, problem, scene.fibers is not None), root=0))
             problem.destroy()
         assert np.abs(results[0][:, 1] - results[1][:, 1]).max() <= 1e-10 * np.abs(results[1][:, 1]).max(), \
             scene.model
+        # the vertical section's maps, gathered in the input order, agree element by element
+        for key in ("s1_Pa", "delta_alpha") if scene.fibers is not None else ("s1_Pa",):
+            assert np.abs(sections[0][key] - sections[1][key]).max() <= 1e-9 * np.abs(sections[1][key]).max(), key
 
 
 def test_the_run_writes_the_profile_and_the_decay(tmp_path):
@@ -234,3 +239,25 @@ def test_a_set_point_holds_the_whole_cell_s_mean_adhesion_displacement(tmp_path)
             inside |= np.all(np.abs(nodes[:, :2] - a.centre) <= 0.5 * a.size + 1e-9, axis=1)
         assert np.linalg.norm(nodes[inside, 2:], axis=1).mean() == pytest.approx(target, rel=1e-5)
     problem.destroy()
+
+
+def test_two_cells_stretch_the_gel_between_them(tmp_path):
+    """Two contracting cells pull the gel midway between them apart: σ1 > 0 in the top
+    element at x = 0, more than at the block's far edge.  The section's elements tile the
+    plane y = 0 of the model once: their areas sum to its width times h."""
+    from fenicsfiber.scenes.runner import run_scene
+
+    shared = MPI.COMM_WORLD.bcast(str(tmp_path), root=0)
+    h = 12.0
+    metrics = run_scene(cell_scene(shared, {**COARSE, "cell.second_cell_distance": 16.0,
+                                            "geometry.lateral_size": 56.0}), progress=False)
+    assert metrics["symmetry_planes"] == ["x", "y"]
+    if MPI.COMM_WORLD.rank == 0:
+        section = np.load(tmp_path / "cell_continuum_h12" / "section.npz")
+        quads = section["quads"]
+        x, z = quads[..., 0], quads[..., 1]
+        area = 0.5 * np.abs(np.sum(x * np.roll(z, -1, axis=1) - np.roll(x, -1, axis=1) * z, axis=1))
+        assert area.sum() == pytest.approx(28.0 * h, rel=1e-12)
+        far = x.min(axis=1) >= 20.0
+        assert metrics["midway_s1_Pa"] > 0.0
+        assert metrics["midway_s1_Pa"] > 5 * np.abs(section["s1_Pa"][far]).max()

@@ -23,6 +23,17 @@ from fenicsfiber.analysis.traction import KPA_TO_PA, _gather
 LOCATIONS = {"A": (6.0, 1.0), "B": (9.3, 0.3)}
 
 
+def face_quads(corners: np.ndarray, plane: tuple[int, int]) -> np.ndarray:
+    """Each hexahedron's face lowest in the axis not in ``plane``, as a quadrilateral in
+    the ``plane``'s coordinates (n, 4, 2), counter-clockwise: a map's cells on a section."""
+    normal = ({0, 1, 2} - set(plane)).pop()
+    low = np.argsort(corners[:, :, normal], axis=1, kind="stable")[:, :4]
+    quad = np.take_along_axis(corners[:, :, list(plane)], low[:, :, None], axis=1)
+    centre = quad.mean(axis=1, keepdims=True)
+    angle = np.arctan2(quad[:, :, 1] - centre[:, :, 1], quad[:, :, 0] - centre[:, :, 0])
+    return np.take_along_axis(quad, np.argsort(angle, axis=1)[:, :, None], axis=1)
+
+
 def cell_maps(gel_mesh, u, cell_stress=None, alpha=None, delta_alpha=None) -> dict | None:
     """Per cell (rank 0; None elsewhere): ``corners`` (n, 8, 3) and ``corner_u`` (n, 8, 3)
     in µm, ``s1_Pa`` (n,) from the cell-average Cauchy stress (kPa) if given, ``alpha`` and

@@ -13,23 +13,25 @@ import numpy as np
 from fenicsfiber.analysis.traction import _gather, fa_cells, top_cells
 
 
-def point_measures(material, F):
-    """Per Gauss point: α, Δα and the deformed 2D orientation tensor."""
+def point_measures(material, F, points=None, axes=(0, 1)):
+    """Per Gauss point (of ``points``, the material's indices; all by default): α, Δα and
+    the deformed 2D orientation tensor of the fibers projected on the plane of ``axes``."""
     from fenicsfiber.networks.measures import orientation_tensor_2d
     from fenicsfiber.networks.model import deformed_positions
 
     model = material.model
     lib = model.library
-    n = model.points
+    points = range(model.points) if points is None else points
+    n = len(points)
     alpha, delta, omega = np.empty(n), np.empty(n), np.empty((n, 2, 2))
-    for p in range(n):
+    for k, p in enumerate(points):
         net = lib.networks[model.network_of_point[p]]
         x = deformed_positions(model, p, F[p])
-        w0 = np.linalg.eigvalsh(orientation_tensor_2d(net.nodes, net.fibers))
-        omega[p] = orientation_tensor_2d(x, net.fibers)
-        w = np.linalg.eigvalsh(omega[p])
-        alpha[p] = 1.0 - w[0] / w[1]
-        delta[p] = alpha[p] - (1.0 - w0[0] / w0[1])
+        w0 = np.linalg.eigvalsh(orientation_tensor_2d(net.nodes, net.fibers, axes))
+        omega[k] = orientation_tensor_2d(x, net.fibers, axes)
+        w = np.linalg.eigvalsh(omega[k])
+        alpha[k] = 1.0 - w[0] / w[1]
+        delta[k] = alpha[k] - (1.0 - w0[0] / w0[1])
     return alpha, delta, omega
 
 

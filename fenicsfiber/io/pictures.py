@@ -112,6 +112,38 @@ def stiffness_picture(curves: dict, paper_ratios: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def section_picture(quads: np.ndarray, panels: dict, path: Path, title: str, window) -> None:
+    """Maps on a vertical section, one panel per ``panels`` label -> (values per quad,
+    colour map, centred on zero?): ``quads`` (n, 4, 2) of (x, z) µm, drawn within
+    ``window`` (x0, x1, z0, z1); each panel's scale spans its 1st–99th percentile (the
+    point loads' few elements would set it otherwise)."""
+    plt = _pyplot()
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import Normalize
+
+    x0, x1, z0, z1 = window
+    inside = (quads[:, :, 0].max(axis=1) > x0) & (quads[:, :, 0].min(axis=1) < x1) & (quads[:, :, 1].max(axis=1) > z0)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.2 + 2.4 * len(panels)), squeeze=False,
+                             constrained_layout=True)
+    for ax, (label, (values, cmap, centred)) in zip(axes[:, 0], panels.items()):
+        lo, hi = np.percentile(values[inside], [1, 99]) if inside.any() else (0.0, 1.0)
+        if centred:
+            lo, hi = -max(abs(lo), abs(hi)), max(abs(lo), abs(hi))
+        norm = Normalize(vmin=lo, vmax=hi if hi > lo else lo + 1e-12)
+        ax.add_collection(PolyCollection(quads[inside], array=values[inside], cmap=cmap, norm=norm,
+                                         edgecolors="none"))
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(z0, z1)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (µm)")
+        ax.set_ylabel("z (µm)")
+        fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.9, label=label)
+    fig.suptitle(title, fontsize=10)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _finish(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> None:
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)

@@ -13,20 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from fenicsfiber.analysis.maps import face_quads
 from fenicsfiber.io.pictures import _pyplot
 
 #: The part of the gel the maps show: x from 0 to 30 µm, the top 15 µm at most.
 MAP_X, MAP_DEPTH = 30.0, 15.0
-
-
-def cell_quads(corners: np.ndarray) -> np.ndarray:
-    """The x–y quadrilateral of each hexahedron (n, 4, 2), counter-clockwise: the four
-    corners of its lower-z face (the mesh has one element through the width)."""
-    low = np.argsort(corners[:, :, 2], axis=1, kind="stable")[:, :4]
-    quad = np.take_along_axis(corners[:, :, :2], low[:, :, None], axis=1)
-    centre = quad.mean(axis=1, keepdims=True)
-    angle = np.arctan2(quad[:, :, 1] - centre[:, :, 1], quad[:, :, 0] - centre[:, :, 0])
-    return np.take_along_axis(quad, np.argsort(angle, axis=1)[:, :, None], axis=1)
 
 
 def map_values(maps: dict, field: str) -> np.ndarray:
@@ -62,7 +53,8 @@ def map_grid(panels: dict, field: str, label: str, path: Path, fa_band: tuple[fl
             if (row, h) not in panels:
                 ax.set_axis_off()
                 continue
-            quads = cell_quads(panels[row, h]["corners"])
+            # the x–y face of each hexahedron: the mesh has one element through the width
+            quads = face_quads(panels[row, h]["corners"], (0, 1))
             ax.add_collection(PolyCollection(quads, array=values[row, h], cmap=cmap, norm=norm, edgecolors="none"))
             ax.plot(fa_band, [h, h], color="tab:orange", lw=5, solid_capstyle="butt", clip_on=False)
             ax.set_title(f"{row}, h = {h:g} µm", fontsize=9)

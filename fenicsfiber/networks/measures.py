@@ -15,9 +15,10 @@ def orientation_tensor(nodes, fibers) -> np.ndarray:
     return np.einsum("fi,fj->ij", d, d / lengths[:, None]) / lengths.sum()
 
 
-def orientation_tensor_2d(nodes, fibers) -> np.ndarray:
-    """Length-weighted orientation tensor of the fibers' x–y projections (2×2)."""
-    d = (nodes[fibers[:, 1]] - nodes[fibers[:, 0]])[:, :2]
+def orientation_tensor_2d(nodes, fibers, axes=(0, 1)) -> np.ndarray:
+    """Length-weighted orientation tensor of the fibers' projections (2×2) on the plane of
+    ``axes`` (x–y by default)."""
+    d = (nodes[fibers[:, 1]] - nodes[fibers[:, 0]])[:, list(axes)]
     lengths = np.linalg.norm(d, axis=1)
     keep = lengths > 0
     d, lengths = d[keep], lengths[keep]

@@ -4,8 +4,9 @@ The cell is a disc or ellipse on the gel's top surface with its focal adhesions 
 rim (or at the positions of a CSV file), each pulling towards the cell's centre; an
 optional second, identical cell sits at a given centre-to-centre distance along x.
 The run builds only the block, the model and what ``[output]`` asks for, and writes
-``metrics.json``, ``radial_profile.csv`` (and the profile 10 µm down), ``fields.xdmf``
-and pictures to ``<output.directory>/<name>_h<h>/`` (docs/model.md §8).
+``metrics.json``, ``radial_profile.csv`` (and the profile 10 µm down), the vertical
+section's maps, ``fields.xdmf`` and pictures to ``<output.directory>/<name>_h<h>/``
+(``io.cell_results``; docs/model.md §8).
 """
 
 from __future__ import annotations
@@ -156,7 +157,8 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     """The cell on its gel: build, solve the load path, measure, write (collective)."""
     from fenicsfiber.analysis.cell import cell_metrics
     from fenicsfiber.io.run_folder import RunFolder, folder_name
-    from fenicsfiber.io.tables import write_csv, write_json
+    from fenicsfiber.io.cell_results import write_cell_results
+    from fenicsfiber.io.tables import write_json
     from fenicsfiber.mesh.cell_gel import build_cell_gel
     from fenicsfiber.parallel import on_rank0
     from fenicsfiber.problem.cell_loads import cell_traction, kept
@@ -226,24 +228,15 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
                         "adhesion_nodes": counts, "wall_time_s": time.perf_counter() - start})
         if problem.supplied_at_points:
             metrics.update(problem.material.solver_summary())
+        section = None
+        if scene.outputs.pictures or layout.second_cell_distance:
+            from fenicsfiber.analysis.cell_section import cell_section, midway
+
+            section = cell_section(gel, problem, scene.fibers is not None)
+            if layout.second_cell_distance:
+                metrics.update(comm.bcast(midway(section, g.thickness) if comm.rank == 0 else None, root=0))
         record = run_record(scene.physics(), comm.size)
-
-        def write():
-            write_json(out / "metrics.json", {**metrics, **record})
-            for name, profile in profiles.items():
-                suffix = "" if name == "surface" else f"_{name}"
-                write_csv(out / f"radial_profile{suffix}.csv", [{"r_um": r, "u_um": v} for r, v in profile])
-            write_json(out / "status.json", {"converged": True, "scene_fingerprint": scene.fingerprint, **record})
-            if scene.outputs.pictures:
-                from fenicsfiber.io.pictures import curve_picture
-
-                r, v = profiles["surface"].T
-                keep = r > 0
-                curve_picture({scene.model: (np.log10(r[keep]), np.log10(np.maximum(v[keep], 1e-30)))},
-                              out / "decay.png", "log10 r (µm)", "log10 |u| (µm)",
-                              f"{scene.name}: surface |u| along {layout.profile_angle:g}°")
-
-        on_rank0(comm, write)
+        on_rank0(comm, write_cell_results, out, scene, gel.lines, metrics, record, profiles, section)
         if scene.outputs.pictures:
             from fenicsfiber.io.pictures import displacement_picture
 

@@ -2,7 +2,7 @@
 half-space solution as the mesh is refined, and the far-field decay exponent and sensing
 depth of each model on a thin and a thick gel, with wall times.
 
-    .venv/bin/python benchmarks/cell.py --part cerruti|decay|solver|all
+    .venv/bin/python benchmarks/cell.py --part cerruti|decay|solver|pair|all
     NUMBA_NUM_THREADS=1 .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/cell.py --part decay --thickness 6
 
 - cerruti: 0.6 pN per adhesion (linear) on demos/cell_continuum.toml's cell, 100 µm deep;
@@ -14,7 +14,9 @@ depth of each model on a thin and a thick gel, with wall times.
   h = 6 µm (the cell's radius) and 50 µm: n of |u| ∝ r^−n over r ∈ [13, 45] µm, the
   depth of |u| ≥ 0.1 µm, |u| at the surface 10 µm beyond the rim, wall time.
 - solver: the continuum demo with MUMPS (the default) and with GMRES + GAMG and the
-  rigid-body near-null space, side by side.
+  rigid-body near-null space (to 1e-12 and to 1e-8), side by side, at ``--fine`` sizes.
+- pair: two cells of the decay layout at ``--distance`` µm, centre to centre, on the
+  first ``--thickness``: |u|, σ1 and (fiber models) Δα midway between them.
 
 Writes benchmarks/cell.json (a part's rows replace that part's) and prints the tables.
 """
@@ -100,22 +102,45 @@ def cerruti_rows() -> list[dict]:
     return rows
 
 
+def model_scene(model: str, overrides: dict, name: str):
+    """The decay layout (demos/cell_delaunay.toml's cell) for ``model``: the fiber models
+    with their demos' fits, the continuum with the paper's Yeoh parameters."""
+    demo = DECAY_LAYOUT if model != "growth" else "cell_growth.toml"
+    update = None
+    if model == "continuum":  # the paper's Yeoh continuum on the same block and cell
+        update = {"model": "continuum", "fibers": None, "network": None,
+                  "material": {"type": "yeoh", "C10": 0.130, "C20": 0.120, "C30": 0.125, "nu": 0.49}}
+    return scene_of(demo, overrides, update, name=name)
+
+
 def decay_rows(models, thicknesses, lateral: float) -> list[dict]:
     rows = []
     for model in models:
-        demo = DECAY_LAYOUT if model != "growth" else "cell_growth.toml"
-        update = None
-        if model == "continuum":  # the paper's Yeoh continuum on the same block and cell
-            update = {"model": "continuum", "fibers": None, "network": None,
-                      "material": {"type": "yeoh", "C10": 0.130, "C20": 0.120, "C30": 0.125, "nu": 0.49}}
         for h in thicknesses:
-            scene = scene_of(demo, {"geometry.thickness": h, "geometry.lateral_size": lateral}, update,
-                             name=f"{model}_decay")
+            scene = model_scene(model, {"geometry.thickness": h, "geometry.lateral_size": lateral}, f"{model}_decay")
             start = time.perf_counter()
             metrics = run_cell(scene, progress=False)
             rows.append({"model": model, "h_um": h, "ranks": MPI.COMM_WORLD.size, "cells": metrics["cells"],
                          "decay_exponent": metrics["decay_exponent"], "sensing_depth_um": metrics["sensing_depth_um"],
                          "surface_max_um": metrics["surface_displacement_max_um"],
+                         "newton": metrics["newton_iterations"], "wall_s": time.perf_counter() - start})
+            if MPI.COMM_WORLD.rank == 0:
+                print(rows[-1], flush=True)
+    return rows
+
+
+def pair_rows(models, distances, thickness: float, lateral: float) -> list[dict]:
+    """Two cells of the decay layout ``d`` µm apart: |u|, σ1 and Δα midway, per d."""
+    rows = []
+    for model in models:
+        for d in distances:
+            scene = model_scene(model, {"geometry.thickness": thickness, "geometry.lateral_size": lateral,
+                                        "cell.second_cell_distance": d}, f"{model}_pair")
+            start = time.perf_counter()
+            metrics = run_cell(scene, progress=False)
+            rows.append({"model": model, "d_um": d, "h_um": thickness, "cells": metrics["cells"],
+                         "midway_u_um": metrics["midway_displacement_um"], "midway_s1_Pa": metrics["midway_s1_Pa"],
+                         "midway_delta_alpha": metrics.get("midway_delta_alpha"),
                          "newton": metrics["newton_iterations"], "wall_s": time.perf_counter() - start})
             if MPI.COMM_WORLD.rank == 0:
                 print(rows[-1], flush=True)
@@ -148,17 +173,20 @@ def solver_rows(fine_sizes) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["cerruti", "decay", "solver", "all"], default="all")
+    parser.add_argument("--part", choices=["cerruti", "decay", "solver", "pair", "all"], default="all")
     parser.add_argument("--models", nargs="+", default=["continuum", "delaunay", "growth"])
     parser.add_argument("--thickness", nargs="+", type=float, default=[6.0, 50.0])
+    parser.add_argument("--distance", nargs="+", type=float, default=[16.0, 24.0, 36.0, 54.0],
+                        help="the pair part's centre-to-centre distances (µm)")
     parser.add_argument("--fine", nargs="+", type=float, default=[1.0], help="the solver part's fine sizes (µm)")
     parser.add_argument("--lateral", type=float, default=180.0, help="the block's side (µm): 15 cell radii each side")
     args = parser.parse_args()
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
-    parts = ["cerruti", "decay", "solver"] if args.part == "all" else [args.part]
+    parts = ["cerruti", "decay", "solver", "pair"] if args.part == "all" else [args.part]
     for part in parts:
         rows = {"cerruti": cerruti_rows, "solver": lambda: solver_rows(args.fine),
-                "decay": lambda: decay_rows(args.models, args.thickness, args.lateral)}[part]()
+                "decay": lambda: decay_rows(args.models, args.thickness, args.lateral),
+                "pair": lambda: pair_rows(args.models, args.distance, args.thickness[0], args.lateral)}[part]()
         if MPI.COMM_WORLD.rank == 0 and rows:
             key = part if MPI.COMM_WORLD.size == 1 else f"{part}_{MPI.COMM_WORLD.size}_ranks"
             data[key] = rows

@@ -162,6 +162,29 @@ def test_one_and_two_ranks_agree(tmp_path):
             assert np.abs(sections[0][key] - sections[1][key]).max() <= 1e-9 * np.abs(sections[1][key]).max(), key
 
 
+def test_growth_on_one_and_two_ranks_agrees_to_its_tolerance(tmp_path):
+    """Growth networks on the partitioned mesh: the world communicator and each rank
+    alone give the same surface profile to 1e-2 of its largest |u| (measured: 2.4e-3 on
+    the default preset, 6.7e-4 on the paper's, docs/studies/cell.md: floppy networks
+    amplify the partition's round-off, where Delaunay's agree to 1e-10)."""
+    from fenicsfiber.analysis.cell import radial_profile
+
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("compares a run on every rank with one on each alone: run under mpirun -n 2")
+    growth = tomllib.loads((REPO / "demos" / "cell_growth.toml").read_text())
+    scene = parse_scene(growth, {"output.directory": str(tmp_path), **COARSE, "network.count": 6,
+                                 "geometry.lateral_size": 24.0, "geometry.thickness": 4.0, "geometry.fine_size": 2.0,
+                                 "geometry.refined_depth": 2.0, "loading.steps": 1})
+    results = []
+    for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
+        problem, gel, _ = solved(scene, comm)
+        results.append(comm.bcast(radial_profile(gel, problem.u, (0.0, 0.0), 45.0), root=0))
+        problem.destroy()
+    scale = np.abs(results[1][:, 1]).max()
+    assert scale > 0.05
+    assert np.abs(results[0][:, 1] - results[1][:, 1]).max() <= 1e-2 * scale
+
+
 def test_the_run_writes_the_profile_and_the_decay(tmp_path):
     """``run_scene``: metrics, radial_profile.csv (r_um, u_um), the pictures and the decay
     exponent of a contractile cell's far field (|u| ∝ r^−n, n near 2 for a continuum)."""
@@ -261,3 +284,38 @@ def test_two_cells_stretch_the_gel_between_them(tmp_path):
         far = x.min(axis=1) >= 20.0
         assert metrics["midway_s1_Pa"] > 0.0
         assert metrics["midway_s1_Pa"] > 5 * np.abs(section["s1_Pa"][far]).max()
+
+
+def test_a_fiber_cell_scene_partitions_its_networks(tmp_path):
+    """The cell scene's one layout, "partition", is its default and is recorded; the
+    macro problem on one rank (round_robin) is refused by name."""
+    raw = tomllib.loads((REPO / "demos" / "cell_delaunay.toml").read_text())
+    scene = parse_scene(raw, {"output.directory": str(tmp_path)}, base=REPO / "demos")
+    assert scene.network.parallel == "partition" and scene.physics()["network"]["parallel"] == "partition"
+    raw["network"]["parallel"] = "round_robin"
+    with pytest.raises(SceneError, match="network.parallel = 'round_robin': a cell scene partitions"):
+        parse_scene(raw, {"output.directory": str(tmp_path)}, base=REPO / "demos")
+
+
+def test_a_plug_in_runs_on_the_cell_scene_as_its_continuum_twin(tmp_path):
+    """demos/plugin_microscale_model.py's numpy neo-Hookean at every Gauss point of the
+    cell's block gives the UFL neo-Hookean continuum's profile (full integration both)."""
+    from fenicsfiber.analysis.cell import radial_profile
+
+    profiles = []
+    for model in ("microscale", "continuum"):
+        raw = tomllib.loads(CELL.read_text())
+        raw["model"] = model
+        if model == "microscale":
+            del raw["material"]
+            raw["microscale"] = {"model": "plugin_microscale_model.py:neo_hookean", "parameters": {"G": 0.3, "nu": 0.3}}
+        else:
+            raw["material"] = {"type": "neo_hookean", "G": 0.3, "nu": 0.3}
+            raw["solver"] = {"volumetric_integration": "full"}
+        scene = parse_scene(raw, {"output.directory": str(tmp_path), **COARSE}, base=REPO / "demos")
+        problem, gel, _ = solved(scene)
+        profiles.append(MPI.COMM_WORLD.bcast(radial_profile(gel, problem.u, (0.0, 0.0), 30.0), root=0))
+        problem.destroy()
+    plug_in, twin = profiles
+    assert np.abs(twin[:, 1]).max() > 0.1
+    assert np.abs(plug_in[:, 1] - twin[:, 1]).max() <= 1e-8 * np.abs(twin[:, 1]).max()

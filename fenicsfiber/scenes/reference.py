@@ -100,7 +100,7 @@ KEY_DOCS = {
     "network.placement": ("Networks assigned per cell (original cell number) or per position", "cell, position"),
     "network.parallel": ("How networks and the macro problem share the MPI ranks: the macro problem on rank 0 "
                          "with the networks dealt round-robin (the same numbers on any rank count), or the mesh "
-                         "partitioned", "round_robin, partition"),
+                         "partitioned (a cell scene's default and only layout)", "round_robin, partition"),
     "network.boundary_term": ("Solve div σ = Q, the balance with the boundary term of volume averaging "
                               "(the paper's equation (5)); false: div σ = 0", "true, false"),
     "network.solver.rtol": ("Network equilibrium: force tolerance × the largest fiber force", "> 0"),

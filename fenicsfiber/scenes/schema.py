@@ -287,6 +287,13 @@ def parse_scene(raw: dict, overrides: dict | None = None, base: str | Path = "."
 
     # a plug-in may have no continuum term besides its own stress
     material = None if model == "microscale" and "material" not in raw else _material(_table(raw, "material"), model)
+    if whole_cell and model in FIBER_MODELS:
+        # a cell's 3D gel is where one rank's macro problem stops scaling: its mesh and
+        # networks are always partitioned, with nothing on one rank alone
+        network_raw = raw.setdefault("network", {})
+        if network_raw.setdefault("parallel", "partition") != "partition":
+            raise SceneError(f"network.parallel = {network_raw['parallel']!r}: a cell scene partitions its mesh and "
+                             "networks over the ranks (\"partition\", its only layout)")
     fibers, network = parse_fiber_sections(model, raw)
     microscale = parse_microscale_section(model, raw, Path(base))
 

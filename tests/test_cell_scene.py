@@ -319,3 +319,17 @@ def test_a_plug_in_runs_on_the_cell_scene_as_its_continuum_twin(tmp_path):
     plug_in, twin = profiles
     assert np.abs(twin[:, 1]).max() > 0.1
     assert np.abs(plug_in[:, 1] - twin[:, 1]).max() <= 1e-8 * np.abs(twin[:, 1]).max()
+
+
+def test_a_block_too_large_for_the_memory_is_refused_with_its_size(tmp_path):
+    """The estimate is the cell count of the mesh the run builds (the quarter's here), and
+    the message names it and the fields that set it."""
+    from fenicsfiber.mesh.cell_gel import build_cell_gel, check_cell_gel_size
+    from fenicsfiber.scenes.cell_scene import model_mirrors
+
+    scene = cell_scene(tmp_path, COARSE)
+    mirrors = model_mirrors(scene)
+    cells = build_cell_gel(scene.geometry, scene.cell.extent, mirrors).mesh.topology.index_map(3).size_global
+    assert check_cell_gel_size(scene.geometry, scene.cell.extent, mirrors, 1e3, available=cells * 1e3) == cells
+    with pytest.raises(SceneError, match=rf"would have {cells} cells .* geometry.fine_size = 1 µm"):
+        check_cell_gel_size(scene.geometry, scene.cell.extent, mirrors, 1e3, available=cells * 1e3 - 1)

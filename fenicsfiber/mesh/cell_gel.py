@@ -20,7 +20,7 @@ import dataclasses
 import numpy as np
 
 from fenicsfiber.errors import SceneError
-from fenicsfiber.mesh.gel import _graded, _uniform, _with_gmsh, add_face_groups
+from fenicsfiber.mesh.gel import _graded, _uniform, _with_gmsh, add_face_groups, available_memory
 from fenicsfiber.mesh.local_refinement import extrusion_layers
 from fenicsfiber.validation import require_choice, require_non_negative, require_positive
 
@@ -81,6 +81,25 @@ def node_lines(g: CellGelGeometry, extent: tuple[float, float], mirrors: tuple[b
     below = g.thickness - depth - _graded(0.0, g.thickness - depth, g.fine_size, g.coarse_size, g.growth_rate)
     z = np.concatenate([below[::-1][:-1], top]) if g.thickness > depth + 1e-9 else top
     return lines[0], lines[1], z
+
+
+def check_cell_gel_size(g: CellGelGeometry, extent, mirrors, bytes_per_cell: float,
+                        available: float | None = None) -> int:
+    """The model's cell count; SceneError, naming the estimate and the fields that set
+    it, where the run would need more memory than the machine has (``BYTES_PER_CELL``)."""
+    x, y, z = node_lines(g, extent, mirrors)
+    cells = (len(x) - 1) * (len(y) - 1) * (len(z) - 1)
+    need = cells * bytes_per_cell
+    available = available_memory() if available is None else available
+    if need > available:
+        raise SceneError(
+            f"geometry: the cell's gel mesh would have {cells} cells ({len(x)} × {len(y)} × {len(z)} nodes), which "
+            f"need about {need / 1e9:.3g} GB of memory; {available / 1e9:.3g} GB are available. Its size comes from "
+            f"geometry.fine_size = {g.fine_size:g} µm over the adhesions' footprint, geometry.coarse_size = "
+            f"{g.coarse_size:g} µm, geometry.growth_rate = {g.growth_rate:g}, geometry.lateral_size = "
+            f"{g.lateral_size:g} µm and geometry.thickness = {g.thickness:g} µm: give larger element sizes or a "
+            "smaller block")
+    return cells
 
 
 @dataclasses.dataclass

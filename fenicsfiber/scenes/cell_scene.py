@@ -159,18 +159,24 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     from fenicsfiber.io.run_folder import RunFolder, folder_name
     from fenicsfiber.io.cell_results import write_cell_results
     from fenicsfiber.io.tables import write_json
-    from fenicsfiber.mesh.cell_gel import build_cell_gel
+    from fenicsfiber.mesh.cell_gel import build_cell_gel, check_cell_gel_size
+    from fenicsfiber.mesh.gel import BYTES_PER_CELL, LARGE_MESH_CELLS
     from fenicsfiber.parallel import on_rank0
     from fenicsfiber.problem.cell_loads import cell_traction, kept
     from fenicsfiber.problem.hyperelastic import HyperelasticProblem
     from fenicsfiber.problem.load_stepping import solve_load_path
     from fenicsfiber.provenance import run_record
-    from fenicsfiber.scenes.runner import build_material
+    from fenicsfiber.scenes.runner import _say, build_material
     from fenicsfiber.scenes.traction_stages import Progress
 
     g, layout, loading = scene.geometry, scene.cell, scene.loading
     start = time.perf_counter()
     mirrors = model_mirrors(scene)
+    per_cell = BYTES_PER_CELL["fibers" if scene.fibers is not None else "continuum"]
+    cells = check_cell_gel_size(g, layout.extent, mirrors, per_cell)  # before anything is made
+    if cells > LARGE_MESH_CELLS:
+        _say(comm, f"{folder_name(scene.name, g.thickness)}: a large gel mesh, {cells} cells "
+                   f"(about {cells * per_cell / 1e9:.2g} GB)")
     tol = 1e-6 * max(g.lateral_size, g.thickness)
     adhesions = kept(layout.build(), mirrors, tol)
     # with a set point the load factor is the unknown force (nN) of an adhesion that pulls

@@ -15,10 +15,13 @@ depth of each model on a thin and a thick gel, with wall times.
   depth of |u| ≥ 0.1 µm, |u| at the surface 10 µm beyond the rim, wall time.
 - solver: the continuum demo with MUMPS (the default) and with GMRES + GAMG and the
   rigid-body near-null space (to 1e-12 and to 1e-8), side by side, at ``--fine`` sizes.
+- largest (``--models delaunay``): the largest case run here, ``LARGEST``, with its peak
+  memory per rank.
 - pair: two cells of the decay layout at ``--distance`` µm, centre to centre, on the
   first ``--thickness``: |u|, σ1 and (fiber models) Δα midway between them.
 
-Writes benchmarks/cell.json (a part's rows replace that part's) and prints the tables.
+Writes benchmarks/cell.json (a rerun's rows replace the same rows of its part) and prints the
+tables.
 """
 
 from __future__ import annotations
@@ -45,6 +48,10 @@ DECAY_LAYOUT = "cell_delaunay.toml"
 GAMG = {"ksp_type": "gmres", "pc_type": "gamg", "ksp_rtol": 1e-12, "ksp_max_it": 500}
 #: inexact Newton: the linear solve only as accurate as the step needs
 GAMG_INEXACT = {**GAMG, "ksp_rtol": 1e-8}
+
+
+#: The fields that name a row of a part: a rerun replaces the rows it ran again.
+IDENTITY = {"largest": ("model", "ranks"), "decay": ("model", "h_um"), "solver": ("solver", "fine_um"), "pair": ("model", "d_um", "h_um")}
 
 
 def scene_of(demo: str, overrides: dict, raw_update=None, name=None):
@@ -147,6 +154,29 @@ def pair_rows(models, distances, thickness: float, lateral: float) -> list[dict]
     return rows
 
 
+#: The largest case run here: Delaunay under the decay layout's cell on the thick gel,
+#: 0.5 µm elements over the cell graded at 1.15 to 6 µm (38 663 elements, 309 304 networks).
+LARGEST = {"geometry.thickness": 50.0, "geometry.lateral_size": 180.0, "geometry.fine_size": 0.5,
+           "geometry.growth_rate": 1.15, "geometry.coarse_size": 6.0}
+
+
+def largest_rows(model: str) -> list[dict]:
+    """One large run: its size, wall time, Newton iterations and peak memory per rank."""
+    import resource
+
+    scene = model_scene(model, LARGEST, f"{model}_largest")
+    start = time.perf_counter()
+    metrics = run_cell(scene, progress=MPI.COMM_WORLD.rank == 0)
+    peak = MPI.COMM_WORLD.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, op=MPI.MAX)
+    row = {"model": model, "ranks": MPI.COMM_WORLD.size, "cells": metrics["cells"], "networks": 8 * metrics["cells"],
+           "newton": metrics["newton_iterations"], "load_steps": metrics["load_steps"],
+           "decay_exponent": metrics["decay_exponent"], "sensing_depth_um": metrics["sensing_depth_um"],
+           "wall_s": time.perf_counter() - start, "peak_memory_gb_per_rank": peak / 1e9}
+    if MPI.COMM_WORLD.rank == 0:
+        print(row, flush=True)
+    return [row]
+
+
 def solver_rows(fine_sizes) -> list[dict]:
     rows = []
     for fine in fine_sizes:
@@ -173,7 +203,7 @@ def solver_rows(fine_sizes) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["cerruti", "decay", "solver", "pair", "all"], default="all")
+    parser.add_argument("--part", choices=["cerruti", "decay", "solver", "pair", "largest", "all"], default="all")
     parser.add_argument("--models", nargs="+", default=["continuum", "delaunay", "growth"])
     parser.add_argument("--thickness", nargs="+", type=float, default=[6.0, 50.0])
     parser.add_argument("--distance", nargs="+", type=float, default=[16.0, 24.0, 36.0, 54.0],
@@ -186,10 +216,14 @@ def main() -> None:
     for part in parts:
         rows = {"cerruti": cerruti_rows, "solver": lambda: solver_rows(args.fine),
                 "decay": lambda: decay_rows(args.models, args.thickness, args.lateral),
-                "pair": lambda: pair_rows(args.models, args.distance, args.thickness[0], args.lateral)}[part]()
+                "pair": lambda: pair_rows(args.models, args.distance, args.thickness[0], args.lateral),
+                "largest": lambda: largest_rows(args.models[0])}[part]()
         if MPI.COMM_WORLD.rank == 0 and rows:
             key = part if MPI.COMM_WORLD.size == 1 else f"{part}_{MPI.COMM_WORLD.size}_ranks"
-            data[key] = rows
+            # a rerun replaces its own rows (same model and thickness, solver and size, ...)
+            same = IDENTITY.get(part, ())
+            ran = {tuple(r[f] for f in same) for r in rows}
+            data[key] = [r for r in data.get(key, []) if same and tuple(r.get(f) for f in same) not in ran] + rows
             OUT.write_text(json.dumps(data, indent=1) + "\n")
             print(format_table(list(rows[0]), [list(r.values()) for r in rows]))
 

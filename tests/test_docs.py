@@ -17,7 +17,8 @@ def _schema_keys(scene_file, **overrides) -> set[str]:
     for section, value in (("geometry", scene.geometry), ("loading", scene.loading), ("output", scene.outputs),
                            ("fibers", scene.fibers), ("material", scene.material), ("cell", scene.cell)):
         if value is not None:
-            keys |= {f"{section}.{f.name}" for f in dataclasses.fields(value)}
+            # a field the scene records itself (an input file's digest) is no key to write
+            keys |= {f"{section}.{f.name}" for f in dataclasses.fields(value) if not f.metadata.get("recorded")}
     keys |= {f"solver.{name}" for name in scene.solver}
     if scene.network is not None:
         spec = scene.network

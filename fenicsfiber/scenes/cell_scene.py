@@ -41,7 +41,8 @@ class CellLayout:
     adhesion_size: float = 2.0
     adhesion_force: float = 6.0
     adhesions_file: str = ""
-    adhesions_digest: str = ""
+    # recorded by the scene from the file (not a scene key): the fingerprint holds it
+    adhesions_digest: str = dataclasses.field(default="", metadata={"recorded": True})
     second_cell_distance: float = 0.0
     profile_angle: float = 0.0
     sensing_threshold: float = 0.1  # µm: the depth of sensing is that of |u| ≥ this
@@ -166,7 +167,7 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     from fenicsfiber.problem.hyperelastic import HyperelasticProblem
     from fenicsfiber.problem.load_stepping import solve_load_path
     from fenicsfiber.provenance import run_record
-    from fenicsfiber.scenes.runner import _say, build_material
+    from fenicsfiber.scenes.runner import say, build_material
     from fenicsfiber.scenes.traction_stages import Progress
 
     g, layout, loading = scene.geometry, scene.cell, scene.loading
@@ -175,7 +176,7 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     per_cell = BYTES_PER_CELL["fibers" if scene.fibers is not None else "continuum"]
     cells = check_cell_gel_size(g, layout.extent, mirrors, per_cell)  # before anything is made
     if cells > LARGE_MESH_CELLS:
-        _say(comm, f"{folder_name(scene.name, g.thickness)}: a large gel mesh, {cells} cells "
+        say(comm, f"{folder_name(scene.name, g.thickness)}: a large gel mesh, {cells} cells "
                    f"(about {cells * per_cell / 1e9:.2g} GB)")
     tol = 1e-6 * max(g.lateral_size, g.thickness)
     adhesions = kept(layout.build(), mirrors, tol)

@@ -194,7 +194,7 @@ def _type_name(annotation) -> str:
 
 def _dataclass_keys(prefix: str, cls, where: str, skip=()) -> list[tuple[str, str, str, str]]:
     return [(f"{prefix}.{f.name}", _type_name(f.type), _default(f.default), where)
-            for f in dataclasses.fields(cls) if f.name not in skip]
+            for f in dataclasses.fields(cls) if f.name not in skip and not f.metadata.get("recorded")]
 
 
 def _schema_keys() -> list[tuple[str, str, str, str]]:
@@ -223,7 +223,7 @@ def _schema_keys() -> list[tuple[str, str, str, str]]:
         keys.append((f"solver.{name}", solver_types[name], shown, "all"))
     keys += _dataclass_keys("output", schema.Outputs, "all")
     keys.append(("sweep.thickness", "list[float]", "[] (sweep: give --thickness)", "focal_adhesion, set_point"))
-    keys += _dataclass_keys("cell", CellLayout, "cell", skip=("adhesions_digest",))  # the scene's record
+    keys += _dataclass_keys("cell", CellLayout, "cell")
     keys += _dataclass_keys("fibers", FiberParameters, "growth, delaunay")
     keys += _dataclass_keys("network", NetworkSpec, "growth, delaunay", skip=("solver", "generator"))
     keys += _dataclass_keys("network.solver", SolverOptions, "growth, delaunay")

@@ -102,7 +102,7 @@ def _check_mesh(scene, comm) -> None:
 
     cells, nodes, per_cell = mesh_estimate(scene)
     if cells > LARGE_MESH_CELLS:
-        _say(comm, f"{folder_name(scene.name, scene.geometry.thickness)}: a large gel mesh, about {cells} cells "
+        say(comm, f"{folder_name(scene.name, scene.geometry.thickness)}: a large gel mesh, about {cells} cells "
                    f"({nodes} nodes, about {cells * per_cell / 1e9:.2g} GB)")
 
 
@@ -113,14 +113,14 @@ def _run_traction(scene, comm, progress, resume, service=None) -> dict:
         with RunFolder(final, comm, lock=False) as out:  # writable, checked before anything is built
             found = checkpoint.exists if resume else False
             if resume and not found:
-                _say(comm, f"{final.name}: no checkpoint to resume, starting from load 0")
+                say(comm, f"{final.name}: no checkpoint to resume, starting from load 0")
             metrics = _traction(scene, comm, progress, out, checkpoint, found, service)
         checkpoint.remove()
     return metrics
 
 
-def _say(comm, message: str) -> None:
-    """A line for the user on stderr (rank 0): what a resume found."""
+def say(comm, message: str) -> None:
+    """A line for the user on stderr (rank 0): what a resume found, a large mesh."""
     if comm.rank == 0:
         print(f"fenicsfiber: {message}", file=sys.stderr, flush=True)
 
@@ -147,7 +147,7 @@ def _traction(scene, comm, progress, out, checkpoint, resume, service=None) -> d
             control.restore_control(path.extra["control"])
     resumed_from = path.load
     if resume and restartable:
-        _say(comm, f"{out.name[:-len('.partial')]}: resuming at load factor {path.load:.6g} "
+        say(comm, f"{out.name[:-len('.partial')]}: resuming at load factor {path.load:.6g} "
                    f"({len(path.history)} load steps done)")
     sampler = fields = tracked = microstructure = None
     if outputs.stress:
@@ -241,7 +241,7 @@ def saved_or_run(scene, comm=MPI.COMM_WORLD, reuse: bool = True, resume: bool = 
     saved = saved_metrics(scene, comm) if reuse else None
     if saved is not None:
         if resume:
-            _say(comm, f"reusing the finished results in {folder_name(scene.name, scene.geometry.thickness)} "
+            say(comm, f"reusing the finished results in {folder_name(scene.name, scene.geometry.thickness)} "
                        f"(scene fingerprint {scene.fingerprint})")
         return saved
     return comm.bcast(run_traction(scene, comm, progress, resume), root=0)

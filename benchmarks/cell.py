@@ -168,7 +168,8 @@ def largest_rows(model: str) -> list[dict]:
     start = time.perf_counter()
     metrics = run_cell(scene, progress=MPI.COMM_WORLD.rank == 0)
     peak = MPI.COMM_WORLD.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, op=MPI.MAX)
-    row = {"model": model, "ranks": MPI.COMM_WORLD.size, "cells": metrics["cells"], "networks": 8 * metrics["cells"],
+    networks = 8 * metrics["cells"] if scene.fibers is not None else 0
+    row = {"model": model, "ranks": MPI.COMM_WORLD.size, "cells": metrics["cells"], "networks": networks,
            "newton": metrics["newton_iterations"], "load_steps": metrics["load_steps"],
            "decay_exponent": metrics["decay_exponent"], "sensing_depth_um": metrics["sensing_depth_um"],
            "wall_s": time.perf_counter() - start, "peak_memory_gb_per_rank": peak / 1e9}

@@ -27,7 +27,7 @@ import math
 from pathlib import Path
 
 from fenicsfiber.io.tables import format_table
-from fenicsfiber.mesh.gel import BYTES_PER_CELL
+from fenicsfiber.mesh.cell_gel import BYTES_PER_CELL
 
 REPO = Path(__file__).resolve().parents[1]
 IMBALANCE = 1.15  # the kernel's max/mean over the ranks (docs/studies/scaling.md)

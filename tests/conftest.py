@@ -9,6 +9,9 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 from mpi4py import MPI  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+#: A module with no MPI in it (the kernels, the docs' checks): under ``mpirun -n 2`` each
+#: rank would run the same computation alone, so the serial suite's run is the test.
+RANK_FREE = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="no MPI in it: run by the serial suite")
 
 
 @pytest.fixture

@@ -4,9 +4,11 @@ README stays a README, and every page or file the code and the pages name exists
 import dataclasses
 import re
 
-from conftest import REPO
+from conftest import RANK_FREE, REPO
 
 from fenicsfiber.scenes import load_scene, reference
+
+pytestmark = RANK_FREE
 
 
 def _schema_keys(scene_file, **overrides) -> set[str]:

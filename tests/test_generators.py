@@ -8,6 +8,10 @@ from fenicsfiber.networks.generators import clean_network
 from fenicsfiber.networks.library import PAPER_STATISTICS, generate, statistics
 from fenicsfiber.networks.network import load_library
 
+from conftest import RANK_FREE
+
+pytestmark = RANK_FREE
+
 COUNT = 12
 
 

@@ -6,6 +6,10 @@ import pytest
 from fenicsfiber.errors import ConvergenceError
 from fenicsfiber.problem import solve_load_path
 
+from conftest import RANK_FREE
+
+pytestmark = RANK_FREE
+
 
 class FakeProblem:
     """A load-controlled 'solver' that fails for increments above a threshold."""

@@ -3,7 +3,9 @@ section the code cites exists, and nothing names a file outside the repository."
 
 import re
 
-from conftest import REPO
+from conftest import RANK_FREE, REPO
+
+pytestmark = RANK_FREE
 
 SOURCES = [*(REPO / "fenicsfiber").rglob("*.py"), *(REPO / "demos").glob("*"), *(REPO / "docs").rglob("*.md"),
            *(REPO / "docs").rglob("*.py"), *(REPO / "benchmarks").glob("*.py"), REPO / "README.md"]

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import central_difference, kirchhoff_of
+from conftest import RANK_FREE, central_difference, kirchhoff_of
 from fenicsfiber.networks import FiberParameters, Network
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.stress_measures import first_piola, positive_part
@@ -19,6 +19,8 @@ from fenicsfiber.networks.model import (
     deformed_positions,
 )
 from fenicsfiber.problem.protocols import MicroscaleModel
+
+pytestmark = RANK_FREE
 
 B_OF = {"growth": 0.2, "delaunay": 3.0}
 TIGHT = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=400)

@@ -4,10 +4,12 @@ the stress criterion, and the tether regularisation with its reported fallback."
 import numpy as np
 import pytest
 
-from conftest import central_difference, kirchhoff_of
+from conftest import RANK_FREE, central_difference, kirchhoff_of
 from fenicsfiber.networks import FiberParameters
 from fenicsfiber.networks.library import generate
 from fenicsfiber.networks.model import CompiledLibrary, NetworkModel, SolverOptions
+
+pytestmark = RANK_FREE
 
 TIGHT = SolverOptions(rtol=1e-11, atol=1e-11, max_iterations=2000)
 

@@ -11,6 +11,10 @@ from fenicsfiber.networks.sparse_ldl import (factorise, factorise_from, resume_i
                                              solve_upper, solve_upper_from, solve_upper_unit)
 from fenicsfiber.networks.symbolic import analyse
 
+from conftest import RANK_FREE
+
+pytestmark = RANK_FREE
+
 
 @pytest.fixture(scope="module", params=["delaunay", "growth"])
 def pattern(request):

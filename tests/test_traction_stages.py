@@ -4,6 +4,10 @@ the load path's counts from its history alone, the observers' checkpoint rhythm.
 from fenicsfiber.problem.load_stepping import LoadPath, LoadStepResult
 from fenicsfiber.scenes.traction_stages import CheckpointEvery, history_metrics
 
+from conftest import RANK_FREE
+
+pytestmark = RANK_FREE
+
 
 def test_history_metrics_count_what_the_load_path_did():
     history = [LoadStepResult(0.2, 4, 1e-9, 0), LoadStepResult(0.3, 9, 2e-9, 2, noise_limited=True),

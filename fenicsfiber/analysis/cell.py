@@ -1,10 +1,10 @@
-"""What a whole-cell run reports (docs/model.md §8; µm, nN): |u| along radial lines at
+"""What a whole-cell run reports (docs/model.md §8; µm, nN): ``|u|`` along radial lines at
 the surface and down the column under the strongest-moving adhesion node, the far-field
 decay exponent, the depth of sensing, and between two cells the displacement midway.
 
 Point values come from ``analysis.traction.displacement_magnitude_at`` (collective, the
 same on every partition).  A point outside a reduced model's part of the block is read
-at its mirror image, where the symmetric field has the same |u|.
+at its mirror image, where the symmetric field has the same ``|u|``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def _into_model(points: np.ndarray, mirrors) -> np.ndarray:
 
 
 def radial_profile(gel, u, centre, angle_deg: float, depth: float = 0.0) -> np.ndarray:
-    """(r µm, |u| µm) along the line from ``centre`` at ``angle_deg`` from the x axis, at
+    """(r µm, ``|u|`` µm) along the line from ``centre`` at ``angle_deg`` from the x axis, at
     ``depth`` µm below the top, out to 0.98 of the way to the block's edge."""
     g = gel.geometry
     theta = np.radians(angle_deg)
@@ -41,7 +41,7 @@ def radial_profile(gel, u, centre, angle_deg: float, depth: float = 0.0) -> np.n
 
 
 def decay_exponent(profile: np.ndarray, r_min: float, r_max: float) -> dict:
-    """n of |u| ∝ r^−n, least squares in log–log over r_min ≤ r ≤ r_max (µm)."""
+    """n of ``|u|`` ∝ r^−n, least squares in log–log over r_min ≤ r ≤ r_max (µm)."""
     r, values = profile[:, 0], profile[:, 1]
     keep = (r >= r_min) & (r <= r_max) & (values > 0.0)
     if keep.sum() < 3:
@@ -62,7 +62,7 @@ def top_surface_nodes(gel, u) -> np.ndarray | None:
 
 
 def sensing_depth(gel, u, threshold: float) -> tuple[float, tuple[float, float]]:
-    """The deepest point below the top-surface node that moves most where |u| ≥
+    """The deepest point below the top-surface node that moves most where ``|u|`` ≥
     ``threshold`` (µm), and that node's (x, y)."""
     surface = top_surface_nodes(gel, u)
     column = None
@@ -81,7 +81,7 @@ def sensing_depth(gel, u, threshold: float) -> tuple[float, tuple[float, float]]
 def cell_metrics(gel, u, layout, adhesions, threshold: float) -> tuple[dict, dict]:
     """The metrics of a finished cell run and its profiles (surface along the layout's
     ``profile_angle``, the same line 10 µm down, and for two cells the surface line from
-    one to the other): (metrics, {name: (r, |u|)}, rank 0's)."""
+    one to the other): (metrics, {name: (r, ``|u|``)}, rank 0's)."""
     centre = layout.centres()[0]
     reach = max(layout.radii) + 0.5 * layout.adhesion_size
     surface = radial_profile(gel, u, centre, layout.profile_angle)

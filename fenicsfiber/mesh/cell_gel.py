@@ -83,10 +83,19 @@ def node_lines(g: CellGelGeometry, extent: tuple[float, float], mirrors: tuple[b
     return lines[0], lines[1], z
 
 
+#: Peak memory a cell scene's run takes per element of its block (bytes), measured on the
+#: 2-core machines at 38 663 elements on 2 ranks (docs/studies/cell.md): the continuum
+#: 134 kB, MUMPS's factor of the 3D block most of it (the paper's one-element-wide gel
+#: takes 55 kB); Delaunay 448 kB.  MUMPS's share grows with the block, so these are floors
+#: for larger ones.
+BYTES_PER_CELL = {"continuum": 1.4e5, "fibers": 4.5e5}
+
+
 def check_cell_gel_size(g: CellGelGeometry, extent, mirrors, bytes_per_cell: float,
                         available: float | None = None) -> int:
     """The model's cell count; SceneError, naming the estimate and the fields that set
-    it, where the run would need more memory than the machine has (``BYTES_PER_CELL``)."""
+    it, where the run would need more memory than the machine has (at ``bytes_per_cell``,
+    ``BYTES_PER_CELL`` for a run)."""
     x, y, z = node_lines(g, extent, mirrors)
     cells = (len(x) - 1) * (len(y) - 1) * (len(z) - 1)
     need = cells * bytes_per_cell

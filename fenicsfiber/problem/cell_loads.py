@@ -168,7 +168,7 @@ def adhesion_nodes(V, gel, adhesions: list[Adhesion]) -> list[tuple[np.ndarray, 
 
 def set_point_on_cell(name: str, problem, gel, adhesions: list[Adhesion]):
     """The set point ``name`` of the whole cell(s) on ``gel``, on its reduced model too:
-    the mean |u| over every adhesion's nodes, or the work of every adhesion's force."""
+    the mean ``|u|`` over every adhesion's nodes, or the work of every adhesion's force."""
     from fenicsfiber.problem.set_points import CellWork, FADisplacement
 
     if name == "work":

@@ -75,7 +75,7 @@ def _owned(vec: PETSc.Vec, owned: int) -> np.ndarray:
 
 
 class FADisplacement(_Stateless):
-    """ū_FA (µm): the mean |u| over the FA nodes ``blocks`` (this rank's owned node
+    """ū_FA (µm): the mean ``|u|`` over the FA nodes ``blocks`` (this rank's owned node
     indices), each counted with its ``weights`` (1 by default; ½ on a reduced model's
     symmetry plane, where the full block holds the node once, not twice)."""
 

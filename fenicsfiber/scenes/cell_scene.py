@@ -160,8 +160,8 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
     from fenicsfiber.io.run_folder import RunFolder, folder_name
     from fenicsfiber.io.cell_results import write_cell_results
     from fenicsfiber.io.tables import write_json
-    from fenicsfiber.mesh.cell_gel import build_cell_gel, check_cell_gel_size
-    from fenicsfiber.mesh.gel import BYTES_PER_CELL, LARGE_MESH_CELLS
+    from fenicsfiber.mesh.cell_gel import BYTES_PER_CELL, build_cell_gel, check_cell_gel_size
+    from fenicsfiber.mesh.gel import LARGE_MESH_CELLS
     from fenicsfiber.parallel import on_rank0
     from fenicsfiber.problem.cell_loads import cell_traction, kept
     from fenicsfiber.problem.hyperelastic import HyperelasticProblem

@@ -302,6 +302,8 @@ def test_a_plug_in_runs_on_the_cell_scene_as_its_continuum_twin(tmp_path):
     cell's block gives the UFL neo-Hookean continuum's profile (full integration both)."""
     from fenicsfiber.analysis.cell import radial_profile
 
+    serial_check()  # the two materials' sameness; the ranks' is test_one_and_two_ranks_agree's
+
     profiles = []
     for model in ("microscale", "continuum"):
         raw = tomllib.loads(CELL.read_text())

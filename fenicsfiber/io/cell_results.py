@@ -13,8 +13,9 @@ from fenicsfiber.io.tables import write_csv, write_json
 
 
 def write_cell_results(out: Path, scene, lines, metrics: dict, record: dict, profiles: dict,
-                       section: dict | None) -> None:
-    """Write a finished cell run into ``out``; ``lines`` are the model's node lines (x, y, z)."""
+                       section: dict | None, reach: float) -> None:
+    """Write a finished cell run into ``out``; ``lines`` are the model's node lines (x, y, z),
+    and the pictures show ``reach`` µm around the centre."""
     write_json(out / "metrics.json", {**metrics, **record})
     for name, profile in profiles.items():
         suffix = "" if name == "surface" else f"_{name}"
@@ -22,11 +23,11 @@ def write_cell_results(out: Path, scene, lines, metrics: dict, record: dict, pro
     if section is not None:
         np.savez(out / "section.npz", **section)
     if scene.outputs.pictures:
-        _pictures(out, scene, lines, profiles["surface"], section)
+        _pictures(out, scene, lines, profiles["surface"], section, reach)
     write_json(out / "status.json", {"converged": True, "scene_fingerprint": scene.fingerprint, **record})
 
 
-def _pictures(out: Path, scene, lines, surface: np.ndarray, section: dict | None) -> None:
+def _pictures(out: Path, scene, lines, surface: np.ndarray, section: dict | None, reach: float) -> None:
     from fenicsfiber.io.pictures import curve_picture, section_picture
 
     layout, h = scene.cell, scene.geometry.thickness
@@ -37,7 +38,6 @@ def _pictures(out: Path, scene, lines, surface: np.ndarray, section: dict | None
                   f"{scene.name}: surface |u| along {layout.profile_angle:g}°")
     if section is None:
         return
-    reach = 2.0 * max(layout.extent)  # the cell(s) and as far again around them
     x, _, z = lines
     panels = {"σ1 (Pa)": (section["s1_Pa"], "magma", False)}
     if "delta_alpha" in section:

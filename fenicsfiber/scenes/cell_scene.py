@@ -87,8 +87,13 @@ class CellLayout:
     @property
     def extent(self) -> tuple[float, float]:
         """How far the adhesions reach from the block's centre, in x and in y (µm)."""
-        points = np.array([a.centre for a in self.build()])
-        return tuple(np.abs(points).max(axis=0) + 0.5 * self.adhesion_size)
+        return reach_of(self.build())
+
+
+def reach_of(adhesions) -> tuple[float, float]:
+    """How far ``adhesions`` (their patches included) reach from the block's centre, in x
+    and in y (µm): a caller that has built the layout once takes it from there."""
+    return tuple(float(max(abs(a.centre[d]) + 0.5 * a.size for a in adhesions)) for d in (0, 1))
 
 
 def adhesions_digest(path: Path) -> str:
@@ -130,28 +135,31 @@ def resolved_geometry(geometry, layout: CellLayout):
     from fenicsfiber.mesh.cell_gel import node_lines
     from fenicsfiber.problem.cell_loads import check_layout, full_node_counts, kept
 
-    if geometry.lateral_size == 0.0:
-        reach = max(layout.extent)
-        geometry = dataclasses.replace(geometry, lateral_size=float(2 * max(4.0 * reach, reach + 6 * max(layout.radii))))
     adhesions = layout.build()
+    extent = reach_of(adhesions)
+    if geometry.lateral_size == 0.0:
+        reach = max(extent)
+        side = 2 * max(4.0 * reach, reach + 6 * max(layout.radii))
+        geometry = dataclasses.replace(geometry, lateral_size=float(side))
     check_layout(adhesions, geometry.lateral_size)
-    mirrors = layout_mirrors(geometry, layout)
+    mirrors = layout_mirrors(geometry, adhesions)
     tol = 1e-6 * max(geometry.lateral_size, geometry.thickness)
-    full_node_counts(kept(adhesions, mirrors, tol), node_lines(geometry, layout.extent, mirrors), mirrors, tol)
+    full_node_counts(kept(adhesions, mirrors, tol), node_lines(geometry, extent, mirrors), mirrors, tol)
     return geometry
 
 
-def layout_mirrors(geometry, layout: CellLayout) -> tuple[bool, bool]:
-    """The symmetry planes the model uses: the layout's own, unless the scene says none."""
+def layout_mirrors(geometry, adhesions) -> tuple[bool, bool]:
+    """The symmetry planes the model uses: those of the layout's ``adhesions``, unless the
+    scene says none."""
     from fenicsfiber.problem.cell_loads import symmetry_planes
 
     if geometry.symmetry == "none":
         return False, False
-    return symmetry_planes(layout.build(), 1e-9 * max(geometry.lateral_size, 1.0))
+    return symmetry_planes(adhesions, 1e-9 * max(geometry.lateral_size, 1.0))
 
 
 def model_mirrors(scene) -> tuple[bool, bool]:
-    return layout_mirrors(scene.geometry, scene.cell)
+    return layout_mirrors(scene.geometry, scene.cell.build())
 
 
 def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
@@ -172,20 +180,22 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
 
     g, layout, loading = scene.geometry, scene.cell, scene.loading
     start = time.perf_counter()
-    mirrors = model_mirrors(scene)
+    # the layout built once: an adhesions file is read (and its digest checked) here alone
+    every = layout.build()
+    mirrors, extent = layout_mirrors(g, every), reach_of(every)
     per_cell = BYTES_PER_CELL["fibers" if scene.fibers is not None else "continuum"]
-    cells = check_cell_gel_size(g, layout.extent, mirrors, per_cell)  # before anything is made
+    cells = check_cell_gel_size(g, extent, mirrors, per_cell)  # before anything is made
     if cells > LARGE_MESH_CELLS:
         say(comm, f"{folder_name(scene.name, g.thickness)}: a large gel mesh, {cells} cells "
                    f"(about {cells * per_cell / 1e9:.2g} GB)")
     tol = 1e-6 * max(g.lateral_size, g.thickness)
-    adhesions = kept(layout.build(), mirrors, tol)
+    adhesions = kept(every, mirrors, tol)
     # with a set point the load factor is the unknown force (nN) of an adhesion that pulls
     # cell.adhesion_force as given: the layout's forces become its proportions
     unit = layout.adhesion_force if loading.set_point else 1.0
     loaded = [dataclasses.replace(a, force=tuple(f / unit for f in a.force)) for a in adhesions]
     with RunFolder(scene.output_dir / folder_name(scene.name, g.thickness), comm) as out:
-        gel = build_cell_gel(g, layout.extent, mirrors, comm)
+        gel = build_cell_gel(g, extent, mirrors, comm)
         dirichlet, point_loads, counts = cell_traction(gel, loaded)
         problem = HyperelasticProblem(gel.mesh, build_material(scene, gel.mesh), dirichlet, point_loads, scene.solver)
         control = problem
@@ -223,7 +233,7 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
         # the force (nN) of an adhesion that pulls cell.adhesion_force as given
         scale = problem.load_factor * layout.adhesion_force / unit
         metrics.update({"adhesion_force_nN": scale, "cell_force_nN": scale / layout.adhesion_force * float(
-            sum(np.hypot(*a.force) for a in layout.build() if a.cell == 0))})
+            sum(np.hypot(*a.force) for a in every if a.cell == 0))})
         if control is not problem:
             metrics.update({"set_point": loading.set_point, "set_point_target": loading.target,
                             "set_point_value": set_point.value(problem.u.x.petsc_vec, problem.load_factor)})
@@ -243,11 +253,11 @@ def run_cell(scene, comm=MPI.COMM_WORLD, progress: bool = True) -> dict:
             if layout.second_cell_distance:
                 metrics.update(comm.bcast(midway(section, g.thickness) if comm.rank == 0 else None, root=0))
         record = run_record(scene.physics(), comm.size)
-        on_rank0(comm, write_cell_results, out, scene, gel.lines, metrics, record, profiles, section)
+        reach = 2.0 * max(extent)  # the pictures show the cell(s) and as far again around them
+        on_rank0(comm, write_cell_results, out, scene, gel.lines, metrics, record, profiles, section, reach)
         if scene.outputs.pictures:
             from fenicsfiber.io.pictures import displacement_picture
 
-            reach = 2.0 * max(layout.extent)  # the cell(s) and as far again around them
             x, y, z = gel.lines
             box = (max(x[0], -reach), min(x[-1], reach), max(y[0], -reach), min(y[-1], reach), z[0], z[-1])
             displacement_picture(problem.u, out / "displacement.png",
